@@ -1,0 +1,211 @@
+"""Gymnasium environment of the count-based herding chain, registered as ``robotherd/Herding-v0``."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from robotherd import swarm
+from robotherd.graph import Graph, grid
+from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
+
+__all__ = ["HerdingEnv"]
+
+_FRAME_SIZE = (640, 360)
+_RED = (214, 39, 40)
+_BLUE = (31, 119, 180)
+
+
+class HerdingEnv(gym.Env):
+    """A leader herds N followers over a graph to a target distribution (Kakish et al., DARS 2021).
+
+    The followers are counted per vertex, never tracked one by one, so a step costs the same for any N. When the
+    leader stays at a vertex, each follower there moves to each neighbour ``u`` with probability ``beta`` (one
+    multinomial draw); a move takes the leader along an edge and moves no follower.
+
+    ## Action space
+
+    ``Discrete(A)``; on a grid graph ``A = 5``:
+
+    | action | meaning |
+    |---|---|
+    | 0 | Left: to the neighbour on the left (stay in place at the left edge) |
+    | 1 | Right |
+    | 2 | Up |
+    | 3 | Down |
+    | 4 | Stay: repel the followers at the leader's vertex |
+
+    A general graph has ``Edge0..Edge{K-1}`` (move along the k-th out-edge, if any) and ``Stay`` last.
+
+    ## Observation space
+
+    ``MultiDiscrete([D+1] * M + [M])``: the discretized fractions ``F_v = floor(D n_v / N + 1/2)`` and the
+    leader's vertex.
+
+    | index | observation | values |
+    |---|---|---|
+    | 0..M-1 | ``F_v``, discretized fraction of followers at vertex v | 0..D |
+    | M | leader's vertex | 0..M-1 |
+
+    ## Reward
+
+    ``R = -sum_v (n_v/N - T_v)^2`` after the step (0 at the target, never positive).
+
+    ## Starting state
+
+    Counts ``N * initial`` (or ``options["counts"]`` / ``options["fractions"]``); the leader at a uniformly
+    random vertex drawn from ``self.np_random`` (or ``options["leader"]``).
+
+    ## Episode end
+
+    | end | condition |
+    |---|---|
+    | terminated | ``MSE = mean_v (n_v/N - T_v)^2 < mu``, or with ``exact=True`` the counts equal ``N * target`` |
+    | truncated | 5000 steps (the registration's ``max_episode_steps``) |
+
+    ## Arguments
+
+    | argument | default | meaning |
+    |---|---|---|
+    | ``graph`` | ``grid(2, 2)`` | a :class:`robotherd.graph.Graph` |
+    | ``n_agents`` | 100 | N, number of followers (>= 1) |
+    | ``beta`` | 0.1 | repulsion rate per edge: one value or ``{(v, u): beta}`` |
+    | ``initial`` | ``(0.4, 0.1, 0.1, 0.4)`` | start fractions (whole at N) |
+    | ``target`` | ``(0.1, 0.4, 0.4, 0.1)`` | target fractions |
+    | ``D`` | 10 | discretization levels (>= 1) |
+    | ``mu`` | 0.0025 | MSE threshold (> 0) |
+    | ``exact`` | False | terminate on the exact target counts instead (must be whole at N) |
+    | ``render_mode`` | None | ``"ansi"`` (counts per cell as text) or ``"rgb_array"`` (cells, leader, bars) |
+
+    ``info`` holds ``counts``, ``fractions``, ``mse`` and ``leader`` after each reset and step.
+    """
+
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        graph: Graph | None = None,
+        n_agents: int = 100,
+        beta: float | Mapping[tuple[int, int], float] = 0.1,
+        initial: Sequence[float] = PAPER_INITIAL,
+        target: Sequence[float] = PAPER_TARGET,
+        D: int = 10,
+        mu: float = 0.0025,
+        exact: bool = False,
+        render_mode: str | None = None,
+    ):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode is {render_mode!r}; allowed: None, 'ansi', 'rgb_array'")
+        self.task = HerdingTask(graph if graph is not None else grid(2, 2), beta, n_agents, initial, target, D, mu,
+                                exact)
+        self.render_mode = render_mode
+        m = self.task.n_vertices
+        self.action_space = spaces.Discrete(self.task.graph.n_actions)
+        self.observation_space = spaces.MultiDiscrete([D + 1] * m + [m])
+        self.counts = self.task.initial_counts.copy()
+        self.leader = 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"counts", "fractions", "leader"}
+        if unknown:
+            raise ValueError(f"reset options {sorted(unknown)} are unknown; allowed: counts, fractions, leader")
+        if "counts" in options and "fractions" in options:
+            raise ValueError("reset options give both counts and fractions; give one of them")
+        if "counts" in options:
+            self.counts = self.task.check_counts(options["counts"])
+        elif "fractions" in options:
+            self.counts = self.task.counts_from_fractions(options["fractions"])
+        else:
+            self.counts = self.task.initial_counts.copy()
+        if "leader" in options:
+            self.leader = self.task.check_leader(options["leader"])
+        else:
+            self.leader = int(self.np_random.integers(self.task.n_vertices))
+        return self._observation(), self._info()
+
+    def step(self, action):
+        if not self.action_space.contains(action):
+            raise ValueError(f"action is {action!r}; actions are 0..{self.action_space.n - 1}")
+        self.counts, self.leader = swarm.step(self.counts, self.leader, int(action), self.task.graph,
+                                              self.task.rates, self.np_random)
+        return self._observation(), self.task.reward(self.counts), self.task.is_terminal(self.counts), False, \
+            self._info()
+
+    def render(self):
+        if self.render_mode == "ansi":
+            return self._render_text()
+        if self.render_mode == "rgb_array":
+            return self._render_frame()
+        return None
+
+    def _observation(self) -> np.ndarray:
+        return self.task.observe(self.counts, self.leader)
+
+    def _info(self) -> dict:
+        return {
+            "counts": self.counts.copy(),
+            "fractions": self.task.fractions(self.counts),
+            "mse": self.task.mse(self.counts),
+            "leader": self.leader,
+        }
+
+    def _cells(self) -> list[tuple[int, int]]:
+        """(row, col) of each vertex: the grid's own, or one row for a general graph."""
+        shape = self.task.graph.shape
+        m = self.task.n_vertices
+        return [divmod(v, shape[1]) for v in range(m)] if shape else [(0, v) for v in range(m)]
+
+    def _render_text(self) -> str:
+        cells = self._cells()
+        rows = 1 + max(r for r, _ in cells)
+        cols = 1 + max(c for _, c in cells)
+        width = len(str(self.task.n_agents)) + 2
+        lines = []
+        for r in range(rows):
+            row = []
+            for c in range(cols):
+                v = cells.index((r, c))
+                mark = "*" if v == self.leader else " "
+                row.append(f"{mark}{self.counts[v]:>{width}}")
+            lines.append(" |".join(row))
+        target = self.task.target_fractions * self.task.n_agents
+        lines.append(f"leader at {self.leader} (*); target {np.round(target, 2).tolist()}; "
+                     f"mse {self.task.mse(self.counts):.5f}")
+        return "\n".join(lines) + "\n"
+
+    def _render_frame(self) -> np.ndarray:
+        from PIL import Image, ImageDraw
+
+        w, h = _FRAME_SIZE
+        image = Image.new("RGB", (w, h), "white")
+        draw = ImageDraw.Draw(image)
+        cells = self._cells()
+        rows = 1 + max(r for r, _ in cells)
+        cols = 1 + max(c for _, c in cells)
+        grid_w, pad = int(w * 0.6), 10
+        cw, ch = (grid_w - 2 * pad) / cols, (h - 2 * pad) / rows
+        fractions = self.task.fractions(self.counts)
+        for v, (r, c) in enumerate(cells):
+            x0, y0 = pad + c * cw, pad + r * ch
+            shade = int(255 - 120 * fractions[v])
+            draw.rectangle([x0, y0, x0 + cw, y0 + ch], fill=(shade, shade, 255), outline="black", width=2)
+            draw.text((x0 + 6, y0 + 4), f"{v}: {self.counts[v]}", fill="black")
+            if v == self.leader:
+                cx, cy, rad = x0 + cw / 2, y0 + ch / 2, min(cw, ch) * 0.12
+                draw.ellipse([cx - rad, cy - rad, cx + rad, cy + rad], fill=_RED)
+        # Target (red) and current (blue) fraction per vertex, as in the paper's figure 2.
+        px0, px1, base, top = grid_w + pad, w - pad, h - 30, 30
+        slot = (px1 - px0) / self.task.n_vertices
+        for v in range(self.task.n_vertices):
+            x = px0 + v * slot
+            for k, (value, colour) in enumerate(((self.task.target_fractions[v], _RED), (fractions[v], _BLUE))):
+                bx = x + slot * (0.15 + 0.35 * k)
+                draw.rectangle([bx, base - (base - top) * value, bx + slot * 0.3, base], fill=colour)
+            draw.text((x + slot * 0.4, base + 6), str(v), fill="black")
+        draw.line([px0, base, px1, base], fill="black")
+        return np.asarray(image)

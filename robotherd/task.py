@@ -1,0 +1,171 @@
+"""One herding problem: graph, rates, swarm size, start and target, discretization, termination.
+
+With ``n_v`` followers at vertex ``v`` out of N:
+
+* fractions ``S_v = n_v / N``;
+* discretized fractions ``F_v = floor(D * S_v + 1/2)`` in ``0..D`` (round half up), computed in integers as
+  ``(2 D n_v + N) // (2 N)`` so that no float rounding can move a boundary;
+* the observed state ``S_env = (F_0, ..., F_{M-1}, leader)``;
+* the reward ``R = -sum_v (S_v - T_v)^2`` and the error ``MSE = mean_v (S_v - T_v)^2`` (dimensionless);
+* the terminal set: ``MSE < mu``, or, for an exact target, ``n = N T`` (which must be whole numbers).
+
+Start and target are given as fractions; each must be non-negative, of length M and sum to 1 within 1e-9. The
+start must be whole at N (``N S_v`` integers) and so must an exact target: nothing is silently rounded.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robotherd.graph import EdgeRates, Graph, grid
+
+__all__ = ["PAPER_INITIAL", "PAPER_TARGET", "HerdingTask", "check_fractions"]
+
+PAPER_INITIAL = (0.4, 0.1, 0.1, 0.4)
+PAPER_TARGET = (0.1, 0.4, 0.4, 0.1)
+FRACTION_TOLERANCE = 1e-9
+
+
+def check_fractions(fractions, m: int, name: str) -> np.ndarray:
+    """Return ``fractions`` as a float array after checking length M, finiteness, signs and sum 1 (+-1e-9)."""
+    try:
+        array = np.array(fractions, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} is {fractions!r}; it must be {m} numbers") from None
+    if array.shape != (m,):
+        raise ValueError(f"{name} is {np.asarray(fractions).tolist()}: {array.size} values; the graph has {m} vertices")
+    if not np.all(np.isfinite(array)) or np.any(array < 0):
+        raise ValueError(f"{name} is {array.tolist()}; fractions must be finite and >= 0")
+    if abs(array.sum() - 1.0) > FRACTION_TOLERANCE:
+        raise ValueError(f"{name} is {array.tolist()}, summing to {array.sum():.12g}; it must sum to 1 (+-1e-9)")
+    return array
+
+
+def _whole_counts(fractions: np.ndarray, n: int, name: str) -> np.ndarray:
+    scaled = fractions * n
+    counts = np.round(scaled)
+    if np.any(np.abs(scaled - counts) > FRACTION_TOLERANCE * max(n, 1)):
+        raise ValueError(
+            f"{name} {fractions.tolist()} times N={n} is {scaled.tolist()}, not whole numbers; "
+            f"choose N so that every N*fraction is an integer"
+        )
+    return counts.astype(np.int64)
+
+
+def _is_positive_int(value) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value >= 1
+
+
+@dataclass(frozen=True, eq=False)
+class HerdingTask:
+    """The definition of one herding problem (paper sections 2.2 and 3); the defaults are the paper's set-up.
+
+    Attributes:
+        graph: the graph (default the 2x2 grid).
+        beta: repulsion rate per edge, one value or a ``{(v, u): beta}`` mapping (probability per step).
+        n_agents: N, the number of followers (>= 1).
+        initial: start fractions, whole at N.
+        target: target fractions ``T``.
+        D: discretization levels of each fraction (>= 1).
+        mu: MSE threshold of the terminal set (> 0); ignored for an exact target.
+        exact: terminate on ``n = N T`` exactly instead of ``MSE < mu``.
+    """
+
+    graph: Graph = field(default_factory=lambda: grid(2, 2))
+    beta: float | Mapping[tuple[int, int], float] = 0.1
+    n_agents: int = 100
+    initial: Sequence[float] = PAPER_INITIAL
+    target: Sequence[float] = PAPER_TARGET
+    D: int = 10
+    mu: float = 0.0025
+    exact: bool = False
+    rates: EdgeRates = field(init=False, repr=False)
+    initial_counts: np.ndarray = field(init=False, repr=False)
+    target_fractions: np.ndarray = field(init=False, repr=False)
+    target_counts: np.ndarray | None = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        m = self.graph.n_vertices
+        if not _is_positive_int(self.n_agents):
+            raise ValueError(f"n_agents is {self.n_agents!r}; it must be an integer >= 1")
+        if not _is_positive_int(self.D):
+            raise ValueError(f"D is {self.D!r}; it must be an integer >= 1")
+        if isinstance(self.mu, bool) or not isinstance(self.mu, (int, float)) or not np.isfinite(self.mu) \
+                or self.mu <= 0:
+            raise ValueError(f"mu is {self.mu!r}; it must be a finite number > 0")
+        initial = check_fractions(self.initial, m, "initial")
+        target = check_fractions(self.target, m, "target")
+        set_ = object.__setattr__
+        set_(self, "rates", self.graph.rates(self.beta))
+        set_(self, "initial_counts", _whole_counts(initial, self.n_agents, "initial"))
+        set_(self, "target_fractions", target)
+        set_(self, "target_counts", _whole_counts(target, self.n_agents, "exact target") if self.exact else None)
+
+    @property
+    def n_vertices(self) -> int:
+        return self.graph.n_vertices
+
+    def check_counts(self, counts) -> np.ndarray:
+        """Return ``counts`` as int64 after checking length M, whole non-negative values and sum N."""
+        array = np.asarray(counts)
+        m = self.n_vertices
+        if array.shape != (m,):
+            raise ValueError(f"counts {array.tolist()} have {array.size} values; the graph has {m} vertices")
+        if not np.all(np.isfinite(array)) or np.any(array < 0) or np.any(array != np.round(array)):
+            raise ValueError(f"counts {array.tolist()} must be whole numbers >= 0")
+        if array.sum() != self.n_agents:
+            raise ValueError(f"counts {array.tolist()} sum to {array.sum():g}; they must sum to N={self.n_agents}")
+        return array.astype(np.int64)
+
+    def check_leader(self, leader) -> int:
+        """Return ``leader`` as an int after checking that it is a vertex."""
+        m = self.n_vertices
+        if isinstance(leader, bool) or not isinstance(leader, (int, np.integer)) or not 0 <= leader < m:
+            raise ValueError(f"leader vertex is {leader!r}; vertices are 0..{m - 1}")
+        return int(leader)
+
+    def counts_from_fractions(self, fractions) -> np.ndarray:
+        """The counts ``N * fractions``, which must be whole."""
+        return _whole_counts(check_fractions(fractions, self.n_vertices, "fractions"), self.n_agents, "fractions")
+
+    def fractions(self, counts: np.ndarray) -> np.ndarray:
+        return np.asarray(counts) / self.n_agents
+
+    def mse(self, counts: np.ndarray) -> float:
+        """``mean_v (n_v / N - T_v)^2``."""
+        return float(np.mean((self.fractions(counts) - self.target_fractions) ** 2))
+
+    def reward(self, counts: np.ndarray) -> float:
+        """``-sum_v (n_v / N - T_v)^2``."""
+        return float(-np.sum((self.fractions(counts) - self.target_fractions) ** 2))
+
+    def is_terminal(self, counts: np.ndarray) -> bool:
+        if self.target_counts is not None:
+            return bool(np.array_equal(counts, self.target_counts))
+        return self.mse(counts) < self.mu
+
+    def discretize(self, counts: np.ndarray) -> np.ndarray:
+        """``F_v = floor(D n_v / N + 1/2)``, exactly, in integers."""
+        counts = np.asarray(counts, dtype=np.int64)
+        return (2 * self.D * counts + self.n_agents) // (2 * self.n_agents)
+
+    def observe(self, counts: np.ndarray, leader: int) -> np.ndarray:
+        """The state ``(F_0, ..., F_{M-1}, leader)`` as int64."""
+        return np.append(self.discretize(counts), leader).astype(np.int64)
+
+    def to_dict(self) -> dict:
+        """A JSON-ready description of the task (used in policy files and reports)."""
+        beta = self.beta if not isinstance(self.beta, Mapping) else [[v, u, b] for (v, u), b in self.beta.items()]
+        return {
+            "graph": self.graph.to_dict(),
+            "beta": beta,
+            "n_agents": int(self.n_agents),
+            "initial": [float(x) for x in self.initial],
+            "target": [float(x) for x in self.target],
+            "D": int(self.D),
+            "mu": None if self.exact else float(self.mu),
+            "exact": bool(self.exact),
+        }
