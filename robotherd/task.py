@@ -49,7 +49,7 @@ def _whole_counts(fractions: np.ndarray, n: int, name: str) -> np.ndarray:
     counts = np.round(scaled)
     if np.any(np.abs(scaled - counts) > FRACTION_TOLERANCE * max(n, 1)):
         raise ValueError(
-            f"{name} {fractions.tolist()} times N={n} is {scaled.tolist()}, not whole numbers; "
+            f"{name} {fractions.tolist()} times N={n} is {[float(f'{x:.6g}') for x in scaled]}, not whole numbers; "
             f"choose N so that every N*fraction is an integer"
         )
     return counts.astype(np.int64)
@@ -100,9 +100,9 @@ class HerdingTask:
         target = check_fractions(self.target, m, "target")
         set_ = object.__setattr__
         set_(self, "rates", self.graph.rates(self.beta))
-        set_(self, "initial_counts", _whole_counts(initial, self.n_agents, "initial"))
         set_(self, "target_fractions", target)
         set_(self, "target_counts", _whole_counts(target, self.n_agents, "exact target") if self.exact else None)
+        set_(self, "initial_counts", _whole_counts(initial, self.n_agents, "initial"))
 
     @property
     def n_vertices(self) -> int:

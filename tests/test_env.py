@@ -1,0 +1,114 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import robotherd
+from robotherd.env import HerdingEnv
+
+
+def test_registered_with_the_episode_limit():
+    env = gym.make(robotherd.ENV_ID)
+    assert env.spec.max_episode_steps == 5000
+    assert isinstance(env.unwrapped, HerdingEnv)
+    assert env.action_space == gym.spaces.Discrete(5)
+    assert env.observation_space == gym.spaces.MultiDiscrete([11, 11, 11, 11, 4])
+
+
+def test_check_env_passes():
+    check_env(HerdingEnv(n_agents=10, exact=True))
+    check_env(gym.make(robotherd.ENV_ID, render_mode="rgb_array").unwrapped)
+
+
+def test_reset_options_and_info():
+    env = HerdingEnv(n_agents=10, exact=True)
+    obs, info = env.reset(seed=0, options={"counts": [2, 3, 4, 1], "leader": 2})
+    np.testing.assert_array_equal(obs, [2, 3, 4, 1, 2])
+    assert info["leader"] == 2 and info["mse"] == pytest.approx(np.mean((np.array([2, 3, 4, 1]) / 10 - [.1, .4, .4,
+                                                                                                           .1]) ** 2))
+    np.testing.assert_array_equal(info["counts"], [2, 3, 4, 1])
+    np.testing.assert_allclose(info["fractions"], [0.2, 0.3, 0.4, 0.1])
+    obs, _ = env.reset(options={"fractions": [0.1, 0.4, 0.4, 0.1], "leader": 0})
+    np.testing.assert_array_equal(obs, [1, 4, 4, 1, 0])
+    leaders = {int(env.reset(seed=s)[0][-1]) for s in range(40)}
+    assert leaders == {0, 1, 2, 3}
+
+
+def test_reward_and_termination_at_the_exact_target():
+    env = HerdingEnv(n_agents=10, exact=True)
+    env.reset(seed=0, options={"counts": [2, 4, 4, 0], "leader": 0})
+    obs, reward, terminated, truncated, info = env.step(1)  # Right: moves the leader, no follower
+    assert reward == pytest.approx(-0.02) and not terminated and not truncated
+    np.testing.assert_array_equal(obs, [2, 4, 4, 0, 1])
+    env.reset(options={"counts": [1, 4, 4, 1], "leader": 0})
+    _, reward, terminated, _, info = env.step(0)  # Left at the left edge: nothing moves
+    assert reward == 0 and terminated and info["leader"] == 0
+
+
+def test_terminated_iff_task_is_terminal():
+    env = HerdingEnv(n_agents=10, exact=True)
+    env.reset(seed=5)
+    for _ in range(500):
+        _, reward, terminated, _, info = env.step(env.action_space.sample())
+        assert terminated == np.array_equal(info["counts"], [1, 4, 4, 1])
+        assert reward <= 0
+        if terminated:
+            assert reward == 0
+            break
+
+
+def test_same_seed_same_episode():
+    def run(seed):
+        env = HerdingEnv(n_agents=50)
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+        return np.array([env.step(env.action_space.sample())[0] for _ in range(200)])
+
+    np.testing.assert_array_equal(run(3), run(3))
+    assert not np.array_equal(run(3), run(4))
+
+
+def test_renders():
+    env = HerdingEnv(n_agents=10, render_mode="ansi")
+    env.reset(seed=0, options={"leader": 1})
+    text = env.render()
+    assert text.splitlines()[0].split("|")[0].strip() == "4" and "*" in text.splitlines()[0].split("|")[1]
+    frame = HerdingEnv(render_mode="rgb_array")
+    frame.reset(seed=0)
+    image = frame.render()
+    assert image.shape == (360, 640, 3) and image.dtype == np.uint8
+    red = (image[..., 0] > 200) & (image[..., 1] < 60) & (image[..., 2] < 60)
+    blue = (image[..., 2] > 150) & (image[..., 0] < 60)
+    assert red.sum() > 100 and blue.sum() > 100  # leader and target bars; current bars
+    assert HerdingEnv().render() is None
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"n_agents": 0}, "n_agents is 0"),
+        ({"D": 0}, "D is 0"),
+        ({"mu": 0}, "mu is 0"),
+        ({"n_agents": 7, "exact": True}, "N=7"),
+        ({"initial": [0.5, 0.5, 0.1, 0.0]}, "must sum to 1"),
+        ({"render_mode": "human"}, "render_mode is 'human'"),
+    ],
+)
+def test_bad_arguments(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        HerdingEnv(**kwargs)
+
+
+def test_bad_reset_and_step():
+    env = HerdingEnv(n_agents=10)
+    with pytest.raises(ValueError, match="sum to 11; they must sum to N=10"):
+        env.reset(options={"counts": [5, 1, 1, 4]})
+    with pytest.raises(ValueError, match="leader vertex is 9; vertices are 0..3"):
+        env.reset(options={"leader": 9})
+    with pytest.raises(ValueError, match="both counts and fractions"):
+        env.reset(options={"counts": [4, 1, 1, 4], "fractions": [0.4, 0.1, 0.1, 0.4]})
+    with pytest.raises(ValueError, match=r"\['colour'\] are unknown"):
+        env.reset(options={"colour": 1})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action is 5; actions are 0..4"):
+        env.step(5)

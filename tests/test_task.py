@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+
+from robotherd.graph import grid
+from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
+
+
+def test_paper_defaults():
+    task = HerdingTask()
+    np.testing.assert_array_equal(task.initial_counts, [40, 10, 10, 40])
+    assert task.target_counts is None and task.D == 10 and task.mu == 0.0025
+    exact = HerdingTask(n_agents=10, exact=True)
+    np.testing.assert_array_equal(exact.target_counts, [1, 4, 4, 1])
+
+
+def test_discretize_rounds_half_up_exactly():
+    task = HerdingTask(n_agents=100, D=10)
+    np.testing.assert_array_equal(task.discretize([25, 15, 24, 36]), [3, 2, 2, 4])
+    task20 = HerdingTask(n_agents=40, D=20, initial=(0.25, 0.25, 0.25, 0.25))
+    np.testing.assert_array_equal(task20.discretize([1, 3, 5, 31]), [1, 2, 3, 16])  # 0.5, 1.5, 2.5, 15.5
+    np.testing.assert_array_equal(task.observe([40, 10, 10, 40], 2), [4, 1, 1, 4, 2])
+
+
+def test_reward_mse_and_termination():
+    task = HerdingTask(n_agents=10, exact=True)
+    start = task.initial_counts
+    assert task.mse(start) == pytest.approx(0.09)
+    assert task.reward(start) == pytest.approx(-0.36)
+    assert not task.is_terminal(start) and task.is_terminal(np.array([1, 4, 4, 1]))
+    by_mu = HerdingTask(n_agents=10, mu=0.01)
+    assert by_mu.is_terminal(np.array([1, 4, 4, 1])) and by_mu.is_terminal(np.array([2, 3, 4, 1]))  # mse 0.005
+    assert not by_mu.is_terminal(np.array([3, 3, 3, 1]))
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"initial": (0.5, 0.1, 0.1, 0.4)}, r"initial is .* summing to 1.1; it must sum to 1 \(\+-1e-9\)"),
+        ({"target": (-0.1, 0.6, 0.4, 0.1)}, "target is .*; fractions must be finite and >= 0"),
+        ({"target": (0.5, 0.5)}, "target is .*: 2 values; the graph has 4 vertices"),
+        ({"n_agents": 7, "exact": True}, r"exact target \[0.1, 0.4, 0.4, 0.1\] times N=7 .* not whole numbers"),
+        ({"n_agents": 7}, "initial .* times N=7 .* not whole"),
+        ({"n_agents": 0}, "n_agents is 0; it must be an integer >= 1"),
+        ({"n_agents": 2.5}, "n_agents is 2.5"),
+        ({"D": 0}, "D is 0; it must be an integer >= 1"),
+        ({"mu": 0.0}, "mu is 0.0; it must be a finite number > 0"),
+        ({"mu": -1}, "mu is -1"),
+        ({"beta": 0.6}, "beta out of vertex 0 sums to 1.2"),
+    ],
+)
+def test_bad_task(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        HerdingTask(**kwargs)
+
+
+def test_counts_and_leader_validation():
+    task = HerdingTask(n_agents=10)
+    with pytest.raises(ValueError, match=r"sum to 9; they must sum to N=10"):
+        task.check_counts([4, 1, 1, 3])
+    with pytest.raises(ValueError, match="must be whole numbers >= 0"):
+        task.check_counts([5, -1, 2, 4])
+    with pytest.raises(ValueError, match="have 3 values; the graph has 4 vertices"):
+        task.check_counts([4, 1, 5])
+    with pytest.raises(ValueError, match=r"leader vertex is 4; vertices are 0..3"):
+        task.check_leader(4)
+    np.testing.assert_array_equal(task.counts_from_fractions((0.2, 0.3, 0.1, 0.4)), [2, 3, 1, 4])
+
+
+def test_to_dict_round_trip():
+    task = HerdingTask(grid(2, 2), 0.05, 100, PAPER_INITIAL, PAPER_TARGET, 20, 0.001)
+    d = task.to_dict()
+    assert d["D"] == 20 and d["mu"] == 0.001 and d["beta"] == 0.05 and d["graph"]["shape"] == [2, 2]
