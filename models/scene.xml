@@ -1,0 +1,78 @@
+<!--
+  The Robotarium-like arena: x in [-1.6, 1.6] m, y in [-1, 1] m, split at x=0 and y=0 into a 2x2 grid of cells of
+  1.6 m x 1.0 m, numbered row-major from the top-left: 0 1 / 2 3.
+
+  Physical: the floor and low walls just outside the arena. Projected (visual only, contype=conaffinity=0): the cell
+  tints, the grid lines and the leader disc (a mocap body; its rgba is switched in code, red on Stay, blue while
+  moving). The robots are not in this file: robotherd.testbed loads robot.xml once and attaches copies with the name
+  prefixes robot0/ ... robot9/ through mujoco.MjSpec.
+-->
+<mujoco model="robotherd arena">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="0.0066" integrator="implicitfast" cone="pyramidal"/>
+
+  <visual>
+    <global offwidth="1920" offheight="1080" azimuth="90" elevation="-60"/>
+    <quality shadowsize="4096"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5" specular="0.1 0.1 0.1"/>
+  </visual>
+
+  <asset>
+    <texture name="floor" type="2d" builtin="flat" width="512" height="512" rgb1="0.82 0.82 0.8"/>
+    <material name="floor" texture="floor" reflectance="0.05"/>
+  </asset>
+
+  <default>
+    <default class="projection">
+      <geom type="box" contype="0" conaffinity="0" group="1"/>
+      <default class="cell">
+        <geom size="0.8 0.5 0.0002"/>
+      </default>
+      <default class="line">
+        <geom rgba="0.1 0.1 0.1 1"/>
+      </default>
+    </default>
+    <default class="wall">
+      <geom type="box" contype="0" conaffinity="4" condim="3" friction="0.5" rgba="0.35 0.35 0.4 1"/>
+    </default>
+  </default>
+
+  <worldbody>
+    <light name="key" pos="0 -1 3" dir="0 0.3 -1" diffuse="0.6 0.6 0.6" castshadow="true"/>
+    <light name="fill" pos="0 1.5 2.5" dir="0 -0.4 -1" diffuse="0.25 0.25 0.25" castshadow="false"/>
+
+    <!-- Floor: contact bit 2 (wheels and casters). -->
+    <geom name="floor" type="plane" size="2.2 1.6 0.05" material="floor" contype="0" conaffinity="2"
+      condim="3" friction="1.0 0.005 0.0001"/>
+
+    <!-- Walls: contact bit 4 (chassis), just outside the arena. -->
+    <geom name="wall_east" class="wall" size="0.02 1.04 0.025" pos="1.62 0 0.025"/>
+    <geom name="wall_west" class="wall" size="0.02 1.04 0.025" pos="-1.62 0 0.025"/>
+    <geom name="wall_north" class="wall" size="1.6 0.02 0.025" pos="0 1.02 0.025"/>
+    <geom name="wall_south" class="wall" size="1.6 0.02 0.025" pos="0 -1.02 0.025"/>
+
+    <!-- Projected cell tints, row-major from the top-left. -->
+    <geom name="cell0" class="cell" pos="-0.8 0.5 0.0002" rgba="0.95 0.85 0.65 1"/>
+    <geom name="cell1" class="cell" pos="0.8 0.5 0.0002" rgba="0.7 0.88 0.72 1"/>
+    <geom name="cell2" class="cell" pos="-0.8 -0.5 0.0002" rgba="0.7 0.8 0.95 1"/>
+    <geom name="cell3" class="cell" pos="0.8 -0.5 0.0002" rgba="0.9 0.75 0.85 1"/>
+
+    <!-- Projected grid lines: the two splits and the arena border. -->
+    <geom name="line_x0" class="line" size="0.006 1.0 0.0004" pos="0 0 0.0004"/>
+    <geom name="line_y0" class="line" size="1.6 0.006 0.0004" pos="0 0 0.0004"/>
+    <geom name="line_east" class="line" size="0.006 1.0 0.0004" pos="1.594 0 0.0004"/>
+    <geom name="line_west" class="line" size="0.006 1.0 0.0004" pos="-1.594 0 0.0004"/>
+    <geom name="line_north" class="line" size="1.6 0.006 0.0004" pos="0 0.994 0.0004"/>
+    <geom name="line_south" class="line" size="1.6 0.006 0.0004" pos="0 -0.994 0.0004"/>
+
+    <!-- The projected leader: a disc that robots drive over. -->
+    <body name="leader" mocap="true" pos="0 0 0">
+      <geom name="leader" type="cylinder" size="0.09 0.0006" pos="0 0 0.0008" contype="0" conaffinity="0"
+        group="1" rgba="0.2 0.35 0.95 0.85"/>
+    </body>
+
+    <!-- Top-down: the 3.2 m x 2.0 m arena plus a margin fills a 16:9 frame (1280x720). -->
+    <camera name="top" pos="0 0 2.75" xyaxes="1 0 0 0 1 0" fovy="45"/>
+    <camera name="perspective" pos="0 -2.9 2.1" xyaxes="1 0 0 0 0.6 0.8" fovy="45"/>
+  </worldbody>
+</mujoco>
