@@ -1,0 +1,316 @@
+"""Barrier certificate for differential-drive robots, solved as a QP over the wheel speeds.
+
+Each robot ``i`` with pose ``(x_i, y_i, theta_i)`` is represented by the point ``p_i = (x_i, y_i) + d e(theta_i)``
+a projection distance ``d`` ahead of its axle, ``e(theta) = (cos theta, sin theta)``. With the wheel speeds
+``w_i = (w_left, w_right)`` in rad/s the point moves as::
+
+    dp_i/dt = J_i w_i,   J_i = M(theta_i) D,
+    D = [[R/2, R/2], [-R/L, R/L]]                       (wheels -> v m/s, omega rad/s)
+    M(theta) = [[cos theta, -d sin theta], [sin theta, d cos theta]]   ((v, omega) -> dp/dt)
+
+The certificate picks the wheel speeds closest to a nominal velocity ``u_i`` (m/s) of the points::
+
+    minimise    sum_i |J_i w_i - u_i|^2 + rho (R w_max)^2 |w / w_max|^2
+    subject to  dh_ij/dt = 2 (p_i - p_j)^T (J_i w_i - J_j w_j) >= -gamma h_ij^3    for every pair i < j
+                h_ij = |p_i - p_j|^2 - r^2                                        (m^2)
+                -kappa (p_i - b_lo) <= J_i w_i <= kappa (b_hi - p_i)              (x and y, for every robot)
+                -w_max <= w_i <= w_max                                            (both wheels)
+
+where ``[b_lo, b_hi]`` is the arena shrunk by ``boundary_margin`` on every side, so that ``p_i`` approaches the
+boundary no faster than exponentially with rate ``kappa`` and the body stays inside. The wheel limit is a bound of
+the QP, so a later saturation never undoes the safety constraints.
+
+Scaling (what the solver sees): the variables are ``z = w / w_max`` and velocities are divided by ``R w_max``
+(0.2 m/s), so ``K_i = J_i / R`` has entries of order one; each pair row is divided by ``2 R w_max |p_i - p_j|``.
+This changes no solution, only the conditioning, and keeps OSQP's setup-time scaling valid for later updates.
+
+Solver: OSQP is set up once with a fixed sparsity pattern (all pairs and all boundary rows are always present) and
+each control step only updates ``P``, ``q``, ``A``, ``l``, ``u`` and solves warm-started from the previous step's
+primal and dual solution. ``adaptive_rho_interval`` is fixed (OSQP's default picks it from the measured setup time,
+which would make trajectories depend on the machine's speed). Alternatively, ``solver="<name>"`` solves each step
+from scratch through ``qpsolvers.solve_qp`` with that solver.
+
+Fallback (the one and only): when a solve does not report success, or returns a non-finite value, every wheel speed
+is set to zero for that control period (all robots brake), ``failures`` is incremented and the next solve starts
+cold. No ``None`` or NaN is ever returned.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import osqp
+import qpsolvers
+from scipy import sparse
+
+from robotherd.control import AXLE_LENGTH, PROJECTION_DISTANCE, WHEEL_RADIUS, WHEEL_SPEED_LIMIT
+
+__all__ = ["ARENA", "BarrierConfig", "BarrierCertificate", "QuadraticProgram"]
+
+ARENA = (-1.6, 1.6, -1.0, 1.0)
+"""Arena bounds (x_min, x_max, y_min, y_max), m."""
+
+
+@dataclass(frozen=True)
+class BarrierConfig:
+    """Parameters of the certificate and of its OSQP solve (defaults as in design.md)."""
+
+    safety_radius: float = 0.17
+    """r, m: smallest allowed distance between two projected points."""
+    projection_distance: float = PROJECTION_DISTANCE
+    """d, m: offset of the projected point ahead of the axle."""
+    gamma: float = 100.0
+    """gamma, 1/(m^4 s): gain of the pairwise constraint dh/dt >= -gamma h^3."""
+    arena: tuple[float, float, float, float] = ARENA
+    """(x_min, x_max, y_min, y_max), m."""
+    boundary_margin: float = 0.09
+    """m: the projected points stay this far inside the arena (body radius 0.055 + d + 0.01 m)."""
+    boundary_gain: float = 3.0
+    """kappa, 1/s: rate of the boundary constraint."""
+    wheel_limit: float = WHEEL_SPEED_LIMIT
+    """w_max, rad/s: bound on every wheel speed."""
+    wheel_radius: float = WHEEL_RADIUS
+    """R, m."""
+    axle_length: float = AXLE_LENGTH
+    """L, m."""
+    regularization: float = 1e-4
+    """rho, dimensionless: weight of |w / w_max|^2 in the scaled objective."""
+    eps_abs: float = 3e-7
+    """OSQP absolute tolerance (scaled units; 3e-7 keeps wheel speeds within about 4e-5 rad/s of the optimum)."""
+    eps_rel: float = 3e-7
+    """OSQP relative tolerance."""
+    max_iter: int = 2000
+    """OSQP iteration limit; hitting it counts as a failure."""
+    check_termination: int = 5
+    """OSQP checks the termination criteria every this many iterations."""
+    adaptive_rho_interval: int = 10
+    """OSQP rho update interval (fixed, for reproducible iteration counts)."""
+    polish: bool = False
+    """OSQP polishing (off: it costs an extra factorisation and prints to stdout when no constraint is active)."""
+    scaling: int = 0
+    """OSQP Ruiz equilibration passes (0: the problem is scaled by hand, and unscaled matrix updates are cheaper)."""
+
+
+@dataclass(frozen=True)
+class QuadraticProgram:
+    """One step's QP in the scaled variables ``z = w / w_max``: min 1/2 z'Pz + q'z  s.t.  l <= A z <= u.
+
+    ``P`` (full symmetric) and ``A`` are scipy CSC matrices; multiply a solution by ``wheel_limit`` for rad/s.
+    """
+
+    P: sparse.csc_matrix
+    q: np.ndarray
+    A: sparse.csc_matrix
+    l: np.ndarray
+    u: np.ndarray
+    wheel_limit: float
+
+    def inequalities(self) -> tuple[sparse.csc_matrix, np.ndarray]:
+        """``G z <= h`` equivalent to ``l <= A z <= u`` (infinite sides dropped), the form qpsolvers takes."""
+        finite_lo = np.isfinite(self.l)
+        finite_hi = np.isfinite(self.u)
+        G = sparse.vstack([-self.A[finite_lo], self.A[finite_hi]], format="csc")
+        return G, np.concatenate([-self.l[finite_lo], self.u[finite_hi]])
+
+    def solve(self, solver: str = "osqp", **settings) -> np.ndarray | None:
+        """Solve through ``qpsolvers.solve_qp`` from scratch; wheel speeds (n, 2) in rad/s, or None on failure."""
+        G, h = self.inequalities()
+        z = qpsolvers.solve_qp(self.P, self.q, G, h, solver=solver, **settings)
+        if z is None:
+            return None
+        return z.reshape(-1, 2) * self.wheel_limit
+
+
+class BarrierCertificate:
+    """The certificate of the module docstring for ``n_robots`` robots.
+
+    ``filter(poses, u_nominal)`` returns safe wheel speeds (n, 2) in rad/s. ``solver=None`` (default) uses the
+    persistent, warm-started OSQP instance; a string names a ``qpsolvers`` solver used from scratch each step.
+    Counters: ``solves`` and ``failures`` (fallbacks taken) since construction or ``reset()``.
+    """
+
+    def __init__(self, n_robots: int, config: BarrierConfig = BarrierConfig(), solver: str | None = None):
+        if n_robots < 1:
+            raise ValueError(f"n_robots must be >= 1, got {n_robots}")
+        if solver is not None and solver not in qpsolvers.available_solvers:
+            raise ValueError(f"solver {solver!r} is not available; choose None (direct OSQP) or one of "
+                             f"{qpsolvers.available_solvers}")
+        self.n_robots = n_robots
+        self.config = config
+        self.solver = solver
+        self.solves = 0
+        self.failures = 0
+        self._build_pattern()
+        self._osqp: osqp.OSQP | None = None
+
+    # -- the fixed sparsity pattern ---------------------------------------------------------------------------
+
+    def _build_pattern(self) -> None:
+        """Rows of A: pairs (4 entries each), boundary x, boundary y (2 each), wheel bounds (1 each)."""
+        n = self.n_robots
+        i, j = np.triu_indices(n, k=1)
+        self._pair_i, self._pair_j = i.astype(np.int64), j.astype(np.int64)
+        self.n_pairs = i.size
+        robots = np.arange(n)
+        pair_rows = np.repeat(np.arange(self.n_pairs), 4)
+        pair_cols = np.stack([2 * i, 2 * i + 1, 2 * j, 2 * j + 1], axis=1).ravel()
+        b_cols = np.stack([2 * robots, 2 * robots + 1], axis=1).ravel()
+        rows = np.concatenate([pair_rows, np.repeat(self.n_pairs + robots, 2),
+                               np.repeat(self.n_pairs + n + robots, 2), self.n_pairs + 2 * n + np.arange(2 * n)])
+        cols = np.concatenate([pair_cols, b_cols, b_cols, np.arange(2 * n)])
+        self.n_rows = self.n_pairs + 4 * n
+        # Tag every entry with its index to learn where CSC storage puts it.
+        tag = sparse.coo_matrix((np.arange(1.0, rows.size + 1), (rows, cols)), shape=(self.n_rows, 2 * n)).tocsc()
+        self._A_indices, self._A_indptr = tag.indices.copy(), tag.indptr.copy()
+        self._A_slot = np.empty(rows.size, dtype=np.int64)
+        self._A_slot[tag.data.astype(np.int64) - 1] = np.arange(rows.size)
+        # P is block diagonal; upper triangle per robot (2i, 2i), (2i, 2i+1), (2i+1, 2i+1) is already CSC order.
+        self._P_indices = np.stack([2 * robots, 2 * robots, 2 * robots + 1], axis=1).ravel()
+        self._P_indptr = np.concatenate([[0], np.cumsum(np.tile([1, 2], n))])
+        self._P_values = self._objective_matrix()
+
+    def _matrices(self, A_values: np.ndarray) -> tuple[sparse.csc_matrix, sparse.csc_matrix]:
+        """Upper-triangular P and A as CSC matrices with the fixed pattern (explicit zeros kept)."""
+        size = 2 * self.n_robots
+        P = sparse.csc_matrix((self._P_values, self._P_indices, self._P_indptr), shape=(size, size))
+        A = sparse.csc_matrix((A_values, self._A_indices, self._A_indptr), shape=(self.n_rows, size))
+        return P, A
+
+    # -- one step's numbers -----------------------------------------------------------------------------------
+
+    def _objective_matrix(self) -> np.ndarray:
+        """Upper-triangle values of P (pattern order). Constant: M(theta)'M(theta) = diag(1, d^2) for every theta.
+
+        K_i'K_i = D' M' M D / R^2 = D' diag(1, d^2) D / R^2, so P = 2 (K'K + rho I) never changes.
+        """
+        c = self.config
+        D = np.array([[0.5, 0.5], [-1.0 / c.axle_length, 1.0 / c.axle_length]])
+        KtK = D.T @ np.diag([1.0, c.projection_distance ** 2]) @ D + c.regularization * np.eye(2)
+        block = 2.0 * np.array([KtK[0, 0], KtK[0, 1], KtK[1, 1]])
+        return np.tile(block, self.n_robots)
+
+    def _numbers(self, poses: np.ndarray, u_nominal: np.ndarray):
+        """q, A values (CSC order), l, u of the scaled QP for this state."""
+        c = self.config
+        q = np.empty(2 * self.n_robots)
+        A_values = np.empty(self._A_slot.size)
+        lower = np.empty(self.n_rows)
+        upper = np.empty(self.n_rows)
+        _qp_numbers(poses, u_nominal, self._pair_i, self._pair_j, self._A_slot, c.projection_distance,
+                    c.axle_length, c.wheel_radius * c.wheel_limit, c.safety_radius, c.gamma,
+                    np.array(c.arena, dtype=float), c.boundary_margin, c.boundary_gain, q, A_values, lower, upper)
+        return q, A_values, lower, upper
+
+    def _check(self, poses: np.ndarray, u_nominal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        poses = np.asarray(poses, dtype=float)
+        u_nominal = np.asarray(u_nominal, dtype=float)
+        if poses.shape != (self.n_robots, 3):
+            raise ValueError(f"poses must have shape ({self.n_robots}, 3), got {poses.shape}")
+        if u_nominal.shape != (self.n_robots, 2):
+            raise ValueError(f"u_nominal must have shape ({self.n_robots}, 2), got {u_nominal.shape}")
+        if not (np.isfinite(poses).all() and np.isfinite(u_nominal).all()):
+            raise ValueError("poses and u_nominal must be finite")
+        return poses, u_nominal
+
+    def problem(self, poses: np.ndarray, u_nominal: np.ndarray) -> QuadraticProgram:
+        """The QP of this state as matrices (for a reference solve or inspection)."""
+        poses, u_nominal = self._check(poses, u_nominal)
+        q, A_values, lower, upper = self._numbers(poses, u_nominal)
+        P_upper, A = self._matrices(A_values)
+        P = (P_upper + sparse.triu(P_upper, k=1).T).tocsc()
+        return QuadraticProgram(P, q, A, lower, upper, self.config.wheel_limit)
+
+    # -- solving ----------------------------------------------------------------------------------------------
+
+    def _solve_osqp(self, poses: np.ndarray, u_nominal: np.ndarray) -> np.ndarray | None:
+        q, A_values, lower, upper = self._numbers(poses, u_nominal)
+        if self._osqp is None:
+            c = self.config
+            P, A = self._matrices(A_values)
+            self._osqp = osqp.OSQP()
+            self._osqp.setup(P, q, A, lower, upper, eps_abs=c.eps_abs, eps_rel=c.eps_rel, max_iter=c.max_iter,
+                             check_termination=c.check_termination, adaptive_rho_interval=c.adaptive_rho_interval,
+                             polishing=c.polish, warm_starting=True, verbose=False, scaling=c.scaling)
+        else:
+            self._osqp.update(q=q, l=lower, u=upper, Ax=A_values)
+        result = self._osqp.solve(raise_error=False)
+        if result.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
+            return None
+        return result.x.reshape(-1, 2) * self.config.wheel_limit
+
+    def filter(self, poses: np.ndarray, u_nominal: np.ndarray) -> np.ndarray:
+        """Safe wheel speeds (n, 2) in rad/s for poses (n, 3) and nominal point velocities (n, 2) in m/s.
+
+        On failure returns zeros (the documented fallback) and counts it in ``failures``.
+        """
+        poses, u_nominal = self._check(poses, u_nominal)
+        self.solves += 1
+        if self.solver is None:
+            wheels = self._solve_osqp(poses, u_nominal)
+        else:
+            wheels = self.problem(poses, u_nominal).solve(self.solver)
+        if wheels is None or not np.all(np.isfinite(wheels)):
+            self.failures += 1
+            self._osqp = None  # start the next solve cold
+            return np.zeros((self.n_robots, 2))
+        # ADMM meets the bounds only to within eps_abs; clip that slack so no command exceeds w_max.
+        return np.clip(wheels, -self.config.wheel_limit, self.config.wheel_limit)
+
+    def reset(self) -> None:
+        """Forget the warm start and zero the counters."""
+        self._osqp = None
+        self.solves = 0
+        self.failures = 0
+
+
+@numba.njit(cache=True)
+def _qp_numbers(poses, u_nominal, pair_i, pair_j, A_slot, d, axle_length, v_scale, safety_radius, gamma, arena,
+                margin, boundary_gain, q, A_values, lower, upper):
+    """Fill q, A (CSC data via A_slot), l, u of the scaled QP in place (see the module docstring)."""
+    n = poses.shape[0]
+    n_pairs = pair_i.size
+    K = np.empty((n, 2, 2))
+    points = np.empty((n, 2))
+    for k in range(n):
+        c, s = np.cos(poses[k, 2]), np.sin(poses[k, 2])
+        # K = M(theta) D / R with D / R = [[1/2, 1/2], [-1/L, 1/L]].
+        K[k, 0, 0] = 0.5 * c + d * s / axle_length
+        K[k, 0, 1] = 0.5 * c - d * s / axle_length
+        K[k, 1, 0] = 0.5 * s - d * c / axle_length
+        K[k, 1, 1] = 0.5 * s + d * c / axle_length
+        points[k, 0] = poses[k, 0] + d * c
+        points[k, 1] = poses[k, 1] + d * s
+        ux, uy = u_nominal[k, 0] / v_scale, u_nominal[k, 1] / v_scale
+        q[2 * k] = -2.0 * (K[k, 0, 0] * ux + K[k, 1, 0] * uy)
+        q[2 * k + 1] = -2.0 * (K[k, 0, 1] * ux + K[k, 1, 1] * uy)
+    for p in range(n_pairs):
+        a, b = pair_i[p], pair_j[p]
+        dx, dy = points[a, 0] - points[b, 0], points[a, 1] - points[b, 1]
+        dist = np.sqrt(dx * dx + dy * dy)
+        if dist > 1e-9:
+            ex, ey = dx / dist, dy / dist
+        else:
+            ex, ey, dist = 1.0, 0.0, 1e-9
+        h = dist * dist - safety_radius * safety_radius
+        for col in range(2):
+            A_values[A_slot[4 * p + col]] = ex * K[a, 0, col] + ey * K[a, 1, col]
+            A_values[A_slot[4 * p + 2 + col]] = -(ex * K[b, 0, col] + ey * K[b, 1, col])
+        lower[p] = -gamma * h * h * h / (2.0 * v_scale * dist)
+        upper[p] = np.inf
+    kappa = boundary_gain / v_scale
+    base = 4 * n_pairs
+    for k in range(n):
+        for axis in range(2):
+            row = n_pairs + axis * n + k
+            for col in range(2):
+                A_values[A_slot[base + axis * 2 * n + 2 * k + col]] = K[k, axis, col]
+            lo, hi = arena[2 * axis] + margin, arena[2 * axis + 1] - margin
+            lower[row] = -kappa * (points[k, axis] - lo)
+            upper[row] = kappa * (hi - points[k, axis])
+    base += 4 * n
+    for k in range(2 * n):
+        A_values[A_slot[base + k]] = 1.0
+        lower[n_pairs + 2 * n + k] = -1.0
+        upper[n_pairs + 2 * n + k] = 1.0

@@ -1,0 +1,156 @@
+"""Position control of differential-drive robots, vectorised over robots (pure numpy).
+
+Conventions and units: a pose is ``(x, y, theta)`` in m, m, rad; wheel speeds are ``(left, right)`` in rad/s;
+a unicycle command is ``(v, omega)`` in m/s, rad/s. Every function takes arrays with a leading robot axis.
+
+The chain from a goal to the wheels (the Robotarium's):
+
+1. single-integrator controller, the velocity a point should have to reach its goal::
+
+       u_i = k (g_i - c_i),   scaled down to |u_i| <= v_max      (m/s)
+
+2. the point ``p_i = c_i + d (cos theta_i, sin theta_i)`` a projection distance ``d`` ahead of the axle moves
+   with the unicycle as ``dp_i/dt = M(theta_i) (v_i, omega_i)``::
+
+       M(theta) = [[cos theta, -d sin theta],
+                   [sin theta,  d cos theta]]        so  (v, omega) = M(theta)^-1 u
+                                                     v = cos theta u_x + sin theta u_y
+                                                     omega = (-sin theta u_x + cos theta u_y) / d
+
+3. unicycle to wheels, with wheel radius ``R`` and axle length ``L``::
+
+       (v, omega) = D (w_left, w_right),   D = [[R/2, R/2], [-R/L, R/L]]
+       w_left = (v - omega L/2) / R,  w_right = (v + omega L/2) / R
+
+4. saturation that keeps the ratio of the two wheels (so the direction of travel is kept)::
+
+       w_i <- w_i * min(1, w_max / max(|w_left|, |w_right|))
+
+Deadlock: a barrier certificate stops two robots that meet head-on on the line between them (the QP's solution
+is symmetric, so neither gives way). ``right_hand_rule`` breaks that symmetry the way road traffic does: near
+another robot each nominal velocity is turned clockwise, so robots pass each other on the right. The rule is
+deterministic, identical for all robots, and vanishes when nobody is near::
+
+       u_i <- Rot(-phi_i) u_i,   phi_i = phi_max * clip((rho - s_i) / (rho - r), 0, 1)
+
+with ``s_i`` the distance from ``p_i`` to the nearest other projected point, ``r`` the barrier's safety radius
+and ``rho`` the distance where the turn starts. As long as ``phi_max < 90 deg`` the turned field still has
+positive inner product with ``g_i - c_i``, so a robot still converges to its goal (on a gentle spiral).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "WHEEL_RADIUS",
+    "AXLE_LENGTH",
+    "WHEEL_SPEED_LIMIT",
+    "PROJECTION_DISTANCE",
+    "position_controller",
+    "projection_matrices",
+    "projected_points",
+    "si_to_unicycle",
+    "unicycle_to_wheels",
+    "wheels_to_unicycle",
+    "saturate_wheels",
+    "right_hand_rule",
+]
+
+WHEEL_RADIUS = 0.016
+"""Wheel radius R of the GRITS robot, m."""
+AXLE_LENGTH = 0.105
+"""Distance L between the two wheels, m."""
+WHEEL_SPEED_LIMIT = 12.5
+"""Largest wheel speed w_max, rad/s (R w_max = 0.2 m/s at the rim)."""
+PROJECTION_DISTANCE = 0.025
+"""Distance d of the controlled point ahead of the axle, m (the collision rule's offset)."""
+
+
+def position_controller(positions: np.ndarray, goals: np.ndarray, gain: float = 1.5,
+                        speed_limit: float = 0.18) -> np.ndarray:
+    """Single-integrator velocity toward the goals, ``u = k (g - c)`` with ``|u| <= v_max``.
+
+    positions, goals: (n, 2) in m. gain: k in 1/s. speed_limit: v_max in m/s; a longer ``u`` is scaled down to
+    ``v_max`` keeping its direction. Returns (n, 2) in m/s.
+    """
+    u = gain * (np.asarray(goals, dtype=float) - np.asarray(positions, dtype=float))
+    norm = np.linalg.norm(u, axis=1, keepdims=True)
+    scale = np.minimum(1.0, speed_limit / np.maximum(norm, 1e-12))
+    return u * scale
+
+
+def projection_matrices(theta: np.ndarray, projection_distance: float = PROJECTION_DISTANCE) -> np.ndarray:
+    """``M(theta)`` of every robot, (n, 2, 2): maps (v m/s, omega rad/s) to the projected point's velocity (m/s)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([np.stack([c, -projection_distance * s], axis=-1),
+                     np.stack([s, projection_distance * c], axis=-1)], axis=-2)
+
+
+def projected_points(poses: np.ndarray, projection_distance: float = PROJECTION_DISTANCE) -> np.ndarray:
+    """Points ``p = (x, y) + d (cos theta, sin theta)`` ahead of the axles, (n, 2) in m, from poses (n, 3)."""
+    poses = np.asarray(poses, dtype=float)
+    heading = np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
+    return poses[:, :2] + projection_distance * heading
+
+
+def si_to_unicycle(u: np.ndarray, theta: np.ndarray,
+                   projection_distance: float = PROJECTION_DISTANCE) -> np.ndarray:
+    """Unicycle command ``(v, omega) = M(theta)^-1 u`` that moves the projected point with velocity u.
+
+    u: (n, 2) in m/s; theta: (n,) in rad. Returns (n, 2): v in m/s, omega in rad/s.
+    """
+    u = np.asarray(u, dtype=float)
+    c, s = np.cos(theta), np.sin(theta)
+    v = c * u[:, 0] + s * u[:, 1]
+    omega = (-s * u[:, 0] + c * u[:, 1]) / projection_distance
+    return np.stack([v, omega], axis=1)
+
+
+def unicycle_to_wheels(unicycle: np.ndarray, wheel_radius: float = WHEEL_RADIUS,
+                       axle_length: float = AXLE_LENGTH) -> np.ndarray:
+    """Wheel speeds ``D^-1 (v, omega)``: (n, 2) of (v m/s, omega rad/s) to (n, 2) of (left, right) rad/s."""
+    unicycle = np.asarray(unicycle, dtype=float)
+    v, omega = unicycle[:, 0], unicycle[:, 1]
+    half_turn = 0.5 * axle_length * omega
+    return np.stack([(v - half_turn) / wheel_radius, (v + half_turn) / wheel_radius], axis=1)
+
+
+def wheels_to_unicycle(wheels: np.ndarray, wheel_radius: float = WHEEL_RADIUS,
+                       axle_length: float = AXLE_LENGTH) -> np.ndarray:
+    """Unicycle command ``D w``: (n, 2) of (left, right) rad/s to (n, 2) of (v m/s, omega rad/s)."""
+    wheels = np.asarray(wheels, dtype=float)
+    left, right = wheels[:, 0], wheels[:, 1]
+    return np.stack([0.5 * wheel_radius * (left + right), wheel_radius * (right - left) / axle_length], axis=1)
+
+
+def saturate_wheels(wheels: np.ndarray, limit: float = WHEEL_SPEED_LIMIT) -> tuple[np.ndarray, np.ndarray]:
+    """Scale each robot's wheel pair so that both wheels lie within ``+-limit`` rad/s, keeping their ratio.
+
+    Returns the scaled (n, 2) wheel speeds and a boolean (n,) mask of the robots that were scaled.
+    """
+    wheels = np.asarray(wheels, dtype=float)
+    peak = np.max(np.abs(wheels), axis=1)
+    saturated = peak > limit
+    scale = np.where(saturated, limit / np.maximum(peak, 1e-12), 1.0)
+    return wheels * scale[:, None], saturated
+
+
+def right_hand_rule(u: np.ndarray, points: np.ndarray, max_angle: float = np.deg2rad(40.0),
+                    onset: float = 0.45, safety_radius: float = 0.17) -> np.ndarray:
+    """Turn each nominal velocity clockwise by ``phi_i`` near other robots (see the module docstring).
+
+    u: (n, 2) nominal velocities, m/s. points: (n, 2) projected points, m. max_angle: phi_max, rad (< pi/2).
+    onset: rho, m, the nearest-neighbour distance where the turn starts; full turn at ``safety_radius`` r, m.
+    Returns the turned velocities (n, 2), m/s; their lengths are unchanged.
+    """
+    u = np.asarray(u, dtype=float)
+    points = np.asarray(points, dtype=float)
+    if len(points) < 2:
+        return u.copy()
+    gaps = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2)
+    np.fill_diagonal(gaps, np.inf)
+    nearest = gaps.min(axis=1)
+    phi = max_angle * np.clip((onset - nearest) / (onset - safety_radius), 0.0, 1.0)
+    c, s = np.cos(phi), np.sin(phi)
+    return np.stack([c * u[:, 0] + s * u[:, 1], -s * u[:, 0] + c * u[:, 1]], axis=1)
