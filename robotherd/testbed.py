@@ -1,0 +1,368 @@
+"""The MuJoCo testbed: ten GRITS-like robots in the Robotarium arena, a projected grid and leader.
+
+The scene (``models/scene.xml``) holds the arena, the projections and the cameras; ``models/robot.xml`` is loaded
+once and copies are attached with ``mujoco.MjSpec`` at the initial poses, with the name prefixes ``robot0/`` ...
+Everything is addressed by name (``robot3/chassis``, ``robot3/left``, ``leader``).
+
+Timing: one control period is 0.033 s = 5 physics steps of 0.0066 s (implicitfast integrator). Poses are read from
+the simulation (the free joint of each chassis), commands are held for one period.
+
+``drive_to(goals, timeout)`` closes the loop every period::
+
+    u = position_controller(c, g)          single-integrator velocity of the projected point, m/s
+    u = right_hand_rule(u, p)              symmetric deadlocks: pass on the right (robotherd.control)
+    w = BarrierCertificate.filter(pose, u) safe wheel speeds within +-12.5 rad/s (robotherd.barriers)
+    w = saturate_wheels(w)                 ratio-keeping saturation (a no-op unless the solver overshoots)
+
+and measures, at every period, what the Robotarium judges:
+
+| field | meaning |
+| --- | --- |
+| ``arrived`` | per robot: centre within ``position_tolerance`` of its goal and speed below ``speed_tolerance`` |
+| ``time`` | simulated seconds the drive took |
+| ``min_distance`` | closest distance between two robot centres seen, m |
+| ``collisions`` | pairs whose centres moved 0.025 m forward along the heading are closer than 0.135 m, per period |
+| ``boundary_violations`` | robots whose body (radius 0.055 m) is not wholly inside the arena, per period |
+| ``saturations`` | robots whose wheel command had to be scaled down, per period |
+| ``qp_failures`` | barrier solves that took the fallback (all wheels zero for that period) |
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import mujoco
+import numpy as np
+
+from robotherd.barriers import ARENA, BarrierCertificate, BarrierConfig
+from robotherd.control import (PROJECTION_DISTANCE, WHEEL_SPEED_LIMIT, position_controller, projected_points,
+                               right_hand_rule, saturate_wheels)
+
+__all__ = [
+    "MODELS",
+    "CONTROL_PERIOD",
+    "BODY_RADIUS",
+    "MAX_ROBOTS",
+    "DriveConfig",
+    "DriveReport",
+    "Testbed",
+    "cell_slots",
+    "build_model",
+]
+
+MODELS = Path(__file__).resolve().parent.parent / "models"
+"""Folder of robot.xml and scene.xml."""
+CONTROL_PERIOD = 0.033
+"""Control period, s."""
+BODY_RADIUS = 0.055
+"""Radius of a robot's round body, m."""
+MAX_ROBOTS = 40
+"""Most robots the default placement (a lattice of 8 x 5 spots 0.4 m apart) can hold."""
+COLLISION_OFFSET = 0.025
+"""The Robotarium's collision rule moves each centre this far forward along its heading, m ..."""
+COLLISION_DISTANCE = 0.135
+"""... and reports a collision when two such points are closer than this, m."""
+MIN_START_SEPARATION = 0.12
+"""Smallest allowed distance between two initial robot centres, m (the certificate's guarantee)."""
+LEADER_COLORS = {"stay": (0.9, 0.12, 0.1, 0.85), "move": (0.2, 0.35, 0.95, 0.85)}
+"""RGBA of the projected leader disc while it executes Stay and while it moves."""
+
+
+def build_model(initial: np.ndarray) -> mujoco.MjModel:
+    """Compile the scene with one robot attached per row of ``initial`` (x m, y m, heading rad)."""
+    scene = mujoco.MjSpec.from_file(str(MODELS / "scene.xml"))
+    robot = mujoco.MjSpec.from_file(str(MODELS / "robot.xml"))
+    for i, (x, y, heading) in enumerate(initial):
+        frame = scene.worldbody.add_frame(pos=[x, y, 0.0],
+                                          quat=[np.cos(heading / 2), 0.0, 0.0, np.sin(heading / 2)])
+        scene.attach(robot.copy(), prefix=f"robot{i}/", frame=frame)
+    return scene.compile()
+
+
+def cell_slots(xmin: float, xmax: float, ymin: float, ymax: float, n: int = 10, edge_margin: float = 0.12,
+               min_spacing: float = 0.25) -> np.ndarray:
+    """Goal slots for up to ``n`` robots inside the cell ``[xmin, xmax] x [ymin, ymax]`` (m), as (n, 2).
+
+    Slots lie on a ``cols x rows`` lattice over the cell shrunk by ``edge_margin`` (so a robot parked there is
+    clearly inside the cell and, at an arena edge, its projected point is within the barrier's boundary); the
+    lattice with the largest spacing is chosen. The spacing must reach ``min_spacing`` (default 0.25 m > r + 2 d =
+    0.22 m: two parked robots never press on each other's barrier, whatever their headings). Slots are ordered
+    row by row from the top-left. For the 1.6 m x 1.0 m cells and n = 10 this is 5 x 2 slots 0.34 m x 0.76 m apart.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    width, height = xmax - xmin - 2 * edge_margin, ymax - ymin - 2 * edge_margin
+    if width < 0 or height < 0:
+        raise ValueError(f"cell [{xmin}, {xmax}] x [{ymin}, {ymax}] is smaller than twice edge_margin={edge_margin}")
+    best = None
+    for cols in range(1, n + 1):
+        rows = -(-n // cols)
+        dx = width / (cols - 1) if cols > 1 else np.inf
+        dy = height / (rows - 1) if rows > 1 else np.inf
+        spacing = min(dx, dy)
+        if best is None or spacing > best[0]:
+            best = (spacing, cols, rows)
+    spacing, cols, rows = best
+    if spacing < min_spacing:
+        raise ValueError(f"{n} slots do not fit in cell [{xmin}, {xmax}] x [{ymin}, {ymax}] at spacing >= "
+                         f"{min_spacing} m (best {spacing:.3f} m)")
+    xs = np.linspace(xmin + edge_margin, xmax - edge_margin, cols) if cols > 1 else np.array([(xmin + xmax) / 2])
+    ys = np.linspace(ymax - edge_margin, ymin + edge_margin, rows) if rows > 1 else np.array([(ymin + ymax) / 2])
+    grid = np.array([(x, y) for y in ys for x in xs])
+    return grid[:n]
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """Parameters of ``Testbed.drive_to``."""
+
+    gain: float = 1.5
+    """k, 1/s: gain of the single-integrator position controller."""
+    speed_limit: float = 0.18
+    """m/s: largest nominal speed of a projected point."""
+    position_tolerance: float = 0.02
+    """m: a robot has arrived when its centre is this close to its goal ..."""
+    speed_tolerance: float = 0.01
+    """m/s: ... and its centre moves slower than this."""
+    bias_angle: float = np.deg2rad(40.0)
+    """rad: largest clockwise turn of the right-hand rule."""
+    bias_onset: float = 0.45
+    """m: nearest-neighbour distance where the right-hand rule starts to turn."""
+
+
+@dataclass
+class DriveReport:
+    """What one ``drive_to`` did (see the module docstring for the exact rules)."""
+
+    arrived: np.ndarray
+    """bool (n,): robot is at its goal and stopped at the end."""
+    time: float
+    """Simulated seconds the drive took."""
+    min_distance: float
+    """Closest distance between two robot centres seen, m."""
+    collisions: int
+    """Pair-periods breaking the Robotarium's collision rule."""
+    boundary_violations: int
+    """Robot-periods with the body not wholly inside the arena."""
+    saturations: int
+    """Robot-periods whose wheel command had to be scaled down."""
+    qp_failures: int
+    """Barrier solves that took the fallback."""
+    steps: int = 0
+    """Control periods run."""
+    final_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """(n,) distance from each centre to its goal at the end, m."""
+
+    @property
+    def success(self) -> bool:
+        """Every robot arrived, with no collision and no boundary violation."""
+        return bool(self.arrived.all()) and self.collisions == 0 and self.boundary_violations == 0
+
+
+class Testbed:
+    """``n_robots`` simulated robots in the arena, driven by wheel speeds or by ``drive_to``.
+
+    | argument | meaning |
+    | --- | --- |
+    | ``n_robots`` | 1 .. MAX_ROBOTS |
+    | ``seed`` | seeds the default placement (an ``int`` or a ``numpy.random.Generator``) |
+    | ``initial`` | (n, 3) poses x m, y m, heading rad; None: seeded placement on a lattice, random headings |
+    | ``barrier`` | BarrierConfig of the certificate |
+    | ``drive`` | DriveConfig of ``drive_to`` |
+    | ``solver`` | None: warm-started OSQP; a qpsolvers solver name: that solver from scratch each period |
+
+    ``model`` and ``data`` are the MuJoCo objects (for a renderer); ``time`` is the simulated time, s.
+    """
+
+    __test__ = False  # a library class, whatever pytest makes of its name
+
+    def __init__(self, n_robots: int = 10, seed: int | np.random.Generator = 0, initial: np.ndarray | None = None,
+                 barrier: BarrierConfig = BarrierConfig(), drive: DriveConfig = DriveConfig(),
+                 solver: str | None = None):
+        if not isinstance(n_robots, (int, np.integer)) or not 1 <= n_robots <= MAX_ROBOTS:
+            raise ValueError(f"n_robots must be an integer in 1..{MAX_ROBOTS}, got {n_robots!r}")
+        self.n_robots = int(n_robots)
+        self.drive_config = drive
+        if initial is None:
+            initial = self._default_placement(np.random.default_rng(seed))
+        self.initial = self._check_initial(initial)
+        self._model = build_model(self.initial)
+        self._data = mujoco.MjData(self._model)
+        m = self._model
+        self.substeps = int(round(CONTROL_PERIOD / m.opt.timestep))
+        names = [f"robot{i}" for i in range(self.n_robots)]
+        self._qpos = np.array([m.joint(f"{r}/root").qposadr[0] for r in names])
+        self._qvel = np.array([m.joint(f"{r}/root").dofadr[0] for r in names])
+        self._actuators = np.array([[m.actuator(f"{r}/left").id, m.actuator(f"{r}/right").id] for r in names])
+        self._leader = m.body("leader").mocapid[0]
+        self._leader_geom = m.geom("leader").id
+        self.barrier = BarrierCertificate(self.n_robots, barrier, solver)
+        self.reset()
+
+    # -- set-up and checks ------------------------------------------------------------------------------------
+
+    def _default_placement(self, rng: np.random.Generator) -> np.ndarray:
+        spots = np.array([(x, y) for x in np.linspace(-1.4, 1.4, 8) for y in np.linspace(-0.8, 0.8, 5)])
+        chosen = rng.choice(len(spots), size=self.n_robots, replace=False)
+        headings = rng.uniform(-np.pi, np.pi, size=self.n_robots)
+        return np.column_stack([spots[chosen], headings])
+
+    def _check_initial(self, initial: np.ndarray) -> np.ndarray:
+        initial = np.asarray(initial, dtype=float)
+        if initial.shape != (self.n_robots, 3):
+            raise ValueError(f"initial must have shape ({self.n_robots}, 3) (x, y, heading), got {initial.shape}")
+        if not np.all(np.isfinite(initial)):
+            raise ValueError("initial poses must be finite")
+        self._check_inside(initial[:, :2], BODY_RADIUS + 0.01, "initial")
+        self._check_separation(initial[:, :2], MIN_START_SEPARATION, "initial")
+        return initial
+
+    @staticmethod
+    def _check_inside(points: np.ndarray, margin: float, what: str) -> None:
+        x_lo, x_hi, y_lo, y_hi = ARENA
+        outside = ((points[:, 0] < x_lo + margin) | (points[:, 0] > x_hi - margin)
+                   | (points[:, 1] < y_lo + margin) | (points[:, 1] > y_hi - margin))
+        if outside.any():
+            k = int(np.flatnonzero(outside)[0])
+            raise ValueError(f"{what}[{k}] = {points[k].tolist()} is outside the allowed region x in "
+                             f"[{x_lo + margin:.3f}, {x_hi - margin:.3f}], y in [{y_lo + margin:.3f}, "
+                             f"{y_hi - margin:.3f}] m")
+
+    @staticmethod
+    def _check_separation(points: np.ndarray, spacing: float, what: str) -> None:
+        if len(points) < 2:
+            return
+        gaps = np.linalg.norm(points[:, None] - points[None], axis=2) + np.diag(np.full(len(points), np.inf))
+        i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
+        if gaps[i, j] < spacing:
+            raise ValueError(f"{what}[{min(i, j)}] and {what}[{max(i, j)}] are {gaps[i, j]:.3f} m apart; at least "
+                             f"{spacing} m is needed")
+
+    def _check_goals(self, goals: np.ndarray) -> np.ndarray:
+        goals = np.asarray(goals, dtype=float)
+        if goals.shape != (self.n_robots, 2):
+            raise ValueError(f"goals must have shape ({self.n_robots}, 2) (x, y), got {goals.shape}")
+        if not np.all(np.isfinite(goals)):
+            k = int(np.flatnonzero(~np.isfinite(goals).all(axis=1))[0])
+            raise ValueError(f"goals must be finite, goals[{k}] = {goals[k].tolist()}")
+        # A robot parked at its goal with any heading keeps its projected point inside the barrier's boundary.
+        self._check_inside(goals, self.barrier.config.boundary_margin + PROJECTION_DISTANCE, "goals")
+        c = self.barrier.config
+        self._check_separation(goals, c.safety_radius + 2 * c.projection_distance, "goals")
+        return goals
+
+    # -- the simulation ---------------------------------------------------------------------------------------
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The compiled MuJoCo model."""
+        return self._model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The MuJoCo data (state) of the simulation."""
+        return self._data
+
+    @property
+    def time(self) -> float:
+        """Simulated time since the last reset, s."""
+        return float(self._data.time)
+
+    def reset(self) -> None:
+        """Back to the initial poses at rest, wheels stopped, leader at the origin and blue, barrier cold."""
+        mujoco.mj_resetData(self._model, self._data)
+        self.set_leader(0.0, 0.0)
+        self.set_leader_mode("move")
+        self.barrier.reset()
+        mujoco.mj_forward(self._model, self._data)
+
+    def poses(self) -> np.ndarray:
+        """Poses (n, 3): x m, y m, heading rad in (-pi, pi], read from each chassis' free joint."""
+        q = self._data.qpos[self._qpos[:, None] + np.arange(7)]
+        w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
+        heading = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        return np.column_stack([q[:, 0], q[:, 1], heading])
+
+    def speeds(self) -> np.ndarray:
+        """Planar speeds (n,) of the chassis origins, m/s."""
+        v = self._data.qvel[self._qvel[:, None] + np.arange(2)]
+        return np.hypot(v[:, 0], v[:, 1])
+
+    def set_wheel_speeds(self, wheels: np.ndarray) -> None:
+        """Command wheel speeds (n, 2), rad/s, (left, right), each within +-12.5 rad/s; held until changed."""
+        wheels = np.asarray(wheels, dtype=float)
+        if wheels.shape != (self.n_robots, 2):
+            raise ValueError(f"wheel speeds must have shape ({self.n_robots}, 2) (left, right), got {wheels.shape}")
+        if not np.all(np.isfinite(wheels)) or np.abs(wheels).max() > WHEEL_SPEED_LIMIT + 1e-9:
+            raise ValueError(f"wheel speeds must be finite and within +-{WHEEL_SPEED_LIMIT} rad/s, got extremes "
+                             f"{np.nanmin(wheels):.4g}, {np.nanmax(wheels):.4g}")
+        self._data.ctrl[self._actuators] = wheels
+
+    def step(self) -> None:
+        """Advance the physics by one control period (``substeps`` steps of the model's timestep)."""
+        mujoco.mj_step(self._model, self._data, nstep=self.substeps)
+
+    def set_leader(self, x: float, y: float) -> None:
+        """Move the projected leader disc to (x, y), m."""
+        self._data.mocap_pos[self._leader] = (x, y, 0.0)
+
+    def set_leader_mode(self, mode: str) -> None:
+        """Colour the leader for ``"stay"`` (red) or ``"move"`` (blue)."""
+        if mode not in LEADER_COLORS:
+            raise ValueError(f"leader mode must be one of {sorted(LEADER_COLORS)}, got {mode!r}")
+        self._model.geom_rgba[self._leader_geom] = LEADER_COLORS[mode]
+
+    # -- closed loop ------------------------------------------------------------------------------------------
+
+    def command(self, goals: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Wheel speeds (n, 2) rad/s toward ``goals`` (n, 2) from ``poses`` (n, 3), and the saturated mask (n,)."""
+        c = self.drive_config
+        u = position_controller(poses[:, :2], goals, c.gain, c.speed_limit)
+        u = right_hand_rule(u, projected_points(poses), c.bias_angle, c.bias_onset,
+                            self.barrier.config.safety_radius)
+        wheels = self.barrier.filter(poses, u)
+        return saturate_wheels(wheels, self.barrier.config.wheel_limit)
+
+    def drive_to(self, goals: np.ndarray, timeout: float = 30.0,
+                 on_step: Callable[["Testbed"], None] | None = None) -> DriveReport:
+        """Drive every robot's centre to its goal (n, 2), m, for at most ``timeout`` simulated seconds.
+
+        Stops when every robot has arrived (see DriveConfig) or at the timeout; wheels are stopped at the end.
+        ``on_step(testbed)`` is called after every control period (for a renderer; it must not change the run).
+        """
+        goals = self._check_goals(goals)
+        if not timeout > 0:
+            raise ValueError(f"timeout must be > 0 s, got {timeout}")
+        c = self.drive_config
+        start, failures_before = self.time, self.barrier.failures
+        i, j = np.triu_indices(self.n_robots, k=1)
+        x_lo, x_hi, y_lo, y_hi = ARENA
+        min_distance, collisions, violations, saturations, steps = np.inf, 0, 0, 0, 0
+        while True:
+            poses = self.poses()
+            centres = poses[:, :2]
+            if self.n_robots > 1:
+                min_distance = min(min_distance, float(np.linalg.norm(centres[i] - centres[j], axis=1).min()))
+                fronts = projected_points(poses, COLLISION_OFFSET)
+                collisions += int(np.count_nonzero(np.linalg.norm(fronts[i] - fronts[j], axis=1)
+                                                   < COLLISION_DISTANCE))
+            violations += int(np.count_nonzero((centres[:, 0] - BODY_RADIUS < x_lo) | (centres[:, 0] + BODY_RADIUS > x_hi)
+                                               | (centres[:, 1] - BODY_RADIUS < y_lo)
+                                               | (centres[:, 1] + BODY_RADIUS > y_hi)))
+            error = np.linalg.norm(centres - goals, axis=1)
+            arrived = (error < c.position_tolerance) & (self.speeds() < c.speed_tolerance)
+            if arrived.all() or self.time - start >= timeout - 1e-9:
+                break
+            wheels, saturated = self.command(goals, poses)
+            saturations += int(np.count_nonzero(saturated))
+            self._data.ctrl[self._actuators] = wheels
+            self.step()
+            steps += 1
+            if on_step is not None:
+                on_step(self)
+        self._data.ctrl[self._actuators] = 0.0
+        return DriveReport(arrived=arrived, time=self.time - start, min_distance=min_distance,
+                           collisions=collisions, boundary_violations=violations, saturations=saturations,
+                           qp_failures=self.barrier.failures - failures_before, steps=steps, final_error=error)
