@@ -127,11 +127,13 @@ class BarrierCertificate:
     """The certificate of the module docstring for ``n_robots`` robots.
 
     ``filter(poses, u_nominal)`` returns safe wheel speeds (n, 2) in rad/s. ``solver=None`` (default) uses the
-    persistent, warm-started OSQP instance; a string names a ``qpsolvers`` solver used from scratch each step.
+    persistent, warm-started OSQP instance; a string names a ``qpsolvers`` solver used from scratch each step,
+    with ``solver_options`` passed on to ``qpsolvers.solve_qp`` (that solver's own defaults otherwise).
     Counters: ``solves`` and ``failures`` (fallbacks taken) since construction or ``reset()``.
     """
 
-    def __init__(self, n_robots: int, config: BarrierConfig = BarrierConfig(), solver: str | None = None):
+    def __init__(self, n_robots: int, config: BarrierConfig = BarrierConfig(), solver: str | None = None,
+                 solver_options: dict | None = None):
         if n_robots < 1:
             raise ValueError(f"n_robots must be >= 1, got {n_robots}")
         if solver is not None and solver not in qpsolvers.available_solvers:
@@ -140,6 +142,7 @@ class BarrierCertificate:
         self.n_robots = n_robots
         self.config = config
         self.solver = solver
+        self.solver_options = dict(solver_options or {})
         self.solves = 0
         self.failures = 0
         self._build_pattern()
@@ -250,7 +253,7 @@ class BarrierCertificate:
         if self.solver is None:
             wheels = self._solve_osqp(poses, u_nominal)
         else:
-            wheels = self.problem(poses, u_nominal).solve(self.solver)
+            wheels = self.problem(poses, u_nominal).solve(self.solver, **self.solver_options)
         if wheels is None or not np.all(np.isfinite(wheels)):
             self.failures += 1
             self._osqp = None  # start the next solve cold

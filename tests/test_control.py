@@ -1,0 +1,53 @@
+"""The control chain: controller, projection, unicycle, wheels, saturation, right-hand rule."""
+
+import numpy as np
+import pytest
+
+from robotherd.control import (AXLE_LENGTH, PROJECTION_DISTANCE, WHEEL_RADIUS, position_controller,
+                               projection_matrices, projected_points, right_hand_rule, saturate_wheels,
+                               si_to_unicycle, unicycle_to_wheels, wheels_to_unicycle)
+
+
+def test_position_controller_gain_and_limit():
+    positions = np.zeros((2, 2))
+    goals = np.array([[0.05, 0.0], [3.0, 4.0]])
+    u = position_controller(positions, goals, gain=2.0, speed_limit=0.2)
+    np.testing.assert_allclose(u[0], [0.1, 0.0])
+    np.testing.assert_allclose(u[1], [0.12, 0.16])
+
+
+def test_si_to_unicycle_inverts_the_projection_matrix():
+    rng = np.random.default_rng(1)
+    theta = rng.uniform(-np.pi, np.pi, 50)
+    u = rng.normal(size=(50, 2))
+    unicycle = si_to_unicycle(u, theta)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", projection_matrices(theta), unicycle), u, atol=1e-12)
+
+
+def test_wheels_and_unicycle_are_inverse():
+    rng = np.random.default_rng(2)
+    wheels = rng.uniform(-12.5, 12.5, size=(50, 2))
+    np.testing.assert_allclose(unicycle_to_wheels(wheels_to_unicycle(wheels)), wheels, atol=1e-12)
+    v, omega = wheels_to_unicycle(np.array([[-5.0, 5.0]]))[0]
+    assert v == pytest.approx(0.0) and omega == pytest.approx(2 * WHEEL_RADIUS * 5.0 / AXLE_LENGTH)
+
+
+def test_saturation_keeps_the_wheel_ratio():
+    wheels = np.array([[25.0, -12.5], [1.0, 2.0]])
+    scaled, saturated = saturate_wheels(wheels, limit=12.5)
+    np.testing.assert_allclose(scaled, [[12.5, -6.25], [1.0, 2.0]])
+    assert saturated.tolist() == [True, False]
+
+
+def test_projected_points_are_ahead_of_the_axle():
+    poses = np.array([[1.0, 2.0, np.pi / 2]])
+    np.testing.assert_allclose(projected_points(poses), [[1.0, 2.0 + PROJECTION_DISTANCE]], atol=1e-12)
+
+
+def test_right_hand_rule_turns_clockwise_only_near_others():
+    u = np.array([[0.1, 0.0], [-0.1, 0.0], [0.0, 0.1]])
+    points = np.array([[0.0, 0.0], [0.2, 0.0], [5.0, 5.0]])
+    turned = right_hand_rule(u, points, max_angle=np.deg2rad(30), onset=0.45, safety_radius=0.17)
+    np.testing.assert_allclose(np.linalg.norm(turned, axis=1), np.linalg.norm(u, axis=1))
+    assert turned[0, 1] < 0 < turned[1, 1]  # head-on pair: each veers to its own right
+    np.testing.assert_allclose(turned[2], u[2])  # alone: unchanged
