@@ -1,0 +1,183 @@
+"""The 10-robot herding experiment on the MuJoCo testbed, with an off-screen video.
+
+    python -m robotherd.experiment --policy sarsa
+
+Exit status: 0 the target was reached, 1 it was not (within the iteration cap), 2 bad input, 3 the video could
+not be rendered (no OpenGL backend starts), 130 interrupted (the partial video is removed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from robotherd import cli
+from robotherd.policy import load_policy
+
+__all__ = ["main"]
+
+PROG = "python -m robotherd.experiment"
+RENDERS = Path("renders")
+
+
+def _counts(text: str) -> list[int]:
+    try:
+        values = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of whole numbers") from None
+    return values
+
+
+def build_parser() -> cli.ArgumentParser:
+    parser = cli.ArgumentParser(
+        prog=PROG,
+        description="Herd 10 simulated differential-drive robots over the 2x2 grid of the arena with a trained "
+                    "leader policy: MuJoCo physics, OSQP barrier certificates, counts read from the robots' poses. "
+                    "Prints one line per iteration and a Robotarium-style check of the run, and writes a video.",
+        epilog="Exit status: 0 target reached, 1 not reached, 2 bad input, 3 video rendering unavailable, "
+               "130 interrupted.")
+    parser.add_argument("--policy", required=True,
+                        help="a shipped policy name (sarsa, qlearning, ...) or the path of a policy .npz file")
+    parser.add_argument("--seed", type=cli.non_negative_int, default=0,
+                        help="seed of the supervisor (placement, leader start, epsilon draws, repulsion)")
+    parser.add_argument("--beta", type=float, default=0.1,
+                        help="probability that a robot in the leader's cell is sent to each neighbour cell on Stay")
+    parser.add_argument("--epsilon", type=cli.probability, default=0.0,
+                        help="probability of a random action instead of the policy's greedy one")
+    parser.add_argument("--max-iterations", type=cli.positive_int, default=200, help="iteration cap")
+    parser.add_argument("--initial", type=_counts, default=[4, 1, 1, 4],
+                        help="robots per cell at the start, cells 0 1 / 2 3 row-major from the top left")
+    parser.add_argument("--mu", type=cli.positive_float, default=None,
+                        help="stop when the MSE to the target is below MU instead of at the exact target counts")
+    video = parser.add_mutually_exclusive_group()
+    video.add_argument("--video", type=Path, default=None, help="video file to write (default renders/POLICY.mp4)")
+    video.add_argument("--no-video", action="store_true", help="run without rendering a video")
+    parser.add_argument("--speed", type=cli.positive_float, default=4.0,
+                        help="playback speed-up of the video: simulated seconds per video second")
+    parser.add_argument("--size", default="1280x720", help="video size WIDTHxHEIGHT in pixels")
+    parser.add_argument("--json", action="store_true", help="print one JSON object with the results last")
+    return parser
+
+
+def _policy_label(name: str) -> str:
+    return Path(name).stem if name.endswith(".npz") else name
+
+
+class _Progress:
+    """One updating line on stderr while frames are written."""
+
+    def __init__(self, recorder):
+        self.recorder, self._last = recorder, 0.0
+
+    def __call__(self, testbed, status) -> None:
+        self.recorder(testbed, status)
+        now = time.monotonic()
+        if now - self._last > 0.5:
+            self._last = now
+            print(f"\rvideo: {self.recorder.frames} frames, k = {status.k}, t = {testbed.time:.1f} s",
+                  end="", file=sys.stderr, flush=True)
+
+    def clear(self) -> None:
+        print("\r\033[K", end="", file=sys.stderr, flush=True)
+
+    def done(self) -> None:
+        self.clear()
+        print(f"video: {self.recorder.frames} frames written", file=sys.stderr, flush=True)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    policy = load_policy(args.policy)
+    graph = policy.task.graph
+    if graph.shape != (2, 2):
+        raise ValueError(f"policy {args.policy!r} is for graph {graph!r}; the testbed is a 2x2 grid")
+    initial = np.array(args.initial)
+    if initial.shape != (4,) or np.any(initial < 0) or not 1 <= initial.sum() <= 10:
+        raise ValueError(f"--initial {','.join(map(str, args.initial))}: give 4 robot counts >= 0 summing to "
+                         f"1..10, e.g. 4,1,1,4")
+    graph.rates(args.beta)  # a bad beta is reported before anything starts
+    video = None
+    if not args.no_video:
+        from robotherd import render
+
+        video = args.video or RENDERS / f"{_policy_label(args.policy)}.mp4"
+        if video.suffix.lower() != ".mp4":
+            raise ValueError(f"--video {str(video)!r} must be an .mp4 file")
+        size = render.parse_size(args.size)
+        try:
+            render.choose_gl_backend()
+        except render.RenderError as error:
+            print(f"{PROG}: error: {error}", file=sys.stderr)
+            return 3
+
+    from robotherd.supervisor import Supervisor, SupervisorConfig
+
+    config = SupervisorConfig(beta=args.beta, epsilon=args.epsilon, max_iterations=args.max_iterations,
+                              seed=args.seed, mu=args.mu)
+    supervisor = Supervisor(policy, initial, config)
+    task = supervisor.task
+    print(f"policy {policy!r}; {task.n_agents} robots from {initial.tolist()} to "
+          f"{(task.target_counts.tolist() if task.target_counts is not None else f'MSE < {task.mu}')}, "
+          f"beta {args.beta}, seed {args.seed}")
+
+    def report(record) -> None:
+        if progress is not None:
+            progress.clear()
+        flag = " (epsilon)" if record.random else ""
+        trouble = "" if record.consistent else f"  ! assigned {record.assigned}, not arrived {record.not_arrived}"
+        print(f"k={record.k:3d}  {record.action + flag:16s} counts {record.counts}  leader {record.leader}  "
+              f"t={record.sim_time:7.1f} s{trouble}", flush=True)
+
+    recorder = progress = None
+    if video is not None:
+        recorder = render.VideoRecorder(supervisor.testbed, video, task.target_fractions, supervisor.grid.counts,
+                                        size=size, speed=args.speed)
+        progress = _Progress(recorder)
+    start = time.perf_counter()
+    try:
+        result = supervisor.run(on_period=progress, on_iteration=report)
+        if recorder is not None:
+            recorder.close()
+            progress.done()
+    except KeyboardInterrupt:
+        if recorder is not None:
+            recorder.abort()
+        print(f"{PROG}: interrupted; no video written", file=sys.stderr)
+        return 130
+    wall = time.perf_counter() - start
+    summary = {
+        "reached": result.reached,
+        "iterations": result.iterations,
+        "final_counts": result.final_counts,
+        "final_poses": result.final_poses,
+        "collisions": result.total("collisions"),
+        "boundary_violations": result.total("boundary_violations"),
+        "saturations": result.total("saturations"),
+        "qp_failures": result.total("qp_failures"),
+        "not_arrived": result.not_arrived,
+        "count_mismatches": result.mismatches,
+        "sim_time": result.sim_time,
+        "wall_time": round(wall, 3),
+        "video": str(video) if video is not None else None,
+        "history": [r.to_dict() for r in result.history],
+    }
+    print(f"{'target reached' if result.reached else 'target NOT reached'} after {result.iterations} iterations: "
+          f"counts {result.final_counts}; simulated {result.sim_time:.1f} s in {wall:.1f} s wall "
+          f"({result.sim_time / max(wall, 1e-9):.0f}x real time)")
+    print(f"check: {summary['collisions']} collisions, {summary['boundary_violations']} boundary violations, "
+          f"{summary['saturations']} actuator saturations, {summary['qp_failures']} QP fallbacks, "
+          f"{summary['not_arrived']} robots not arrived, {summary['count_mismatches']} count mismatches")
+    if video is not None:
+        print(f"video: {video}")
+    if args.json:
+        print(json.dumps(summary))
+    return 0 if result.reached else 1
+
+
+if __name__ == "__main__":
+    sys.exit(cli.run(main, PROG))

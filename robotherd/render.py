@@ -1,0 +1,216 @@
+"""Off-screen video of a testbed experiment: MuJoCo's renderer through EGL (or OSMesa), overlays, H.264 MP4.
+
+Frames are taken from the ``top`` camera's viewpoint (straight down on the arena centre) every ``speed / fps``
+simulated seconds, so a video at ``fps`` frames per second plays ``speed`` times faster than simulated time; the
+leader's glides are frames like any other, so it moves smoothly. Each frame is the arena, rendered at the frame's
+height and the arena's aspect, and beside it a panel (Pillow) with the iteration, the action (``(epsilon)`` marks a
+random one) and the target (red) and current (blue) fraction of robots per cell, as in the paper's figure 2.
+
+GL: MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when it is first imported. :func:`choose_gl_backend` must run
+before that: it keeps a backend the user set, else tries EGL and then OSMesa, each in a short child process (a
+backend that fails to start cannot be swapped inside one process), and raises :class:`RenderError` with the
+install hint when neither starts. Shadows, reflections and multisampling are switched off in the model the
+renderer reads (software GL renders them slowly; they do not affect physics).
+
+The MP4 is written to a hidden temporary file beside the destination and renamed over it only when complete.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["RenderError", "VideoRecorder", "choose_gl_backend", "parse_size"]
+
+_PROBE = "import mujoco; c = mujoco.GLContext(16, 16); c.make_current(); c.free()"
+_INSTALL_HINT = ("install Mesa's EGL (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri) or OSMesa "
+                 "(apt-get install libosmesa6), or run with --no-video")
+_ARENA_ASPECT = 3.3 / 2.3  # width / height of the arena with its walls and a small margin
+_RED = (214, 39, 40)
+_BLUE = (31, 119, 180)
+
+
+class RenderError(RuntimeError):
+    """No OpenGL backend could start, or the video could not be written."""
+
+
+def choose_gl_backend() -> str:
+    """Set ``MUJOCO_GL`` (unless the user did) to the first backend that starts: EGL, else OSMesa with a warning."""
+    if "mujoco" in sys.modules and "MUJOCO_GL" not in os.environ:
+        raise RenderError("choose_gl_backend() must run before mujoco is imported")
+    chosen = os.environ.get("MUJOCO_GL")
+    for backend in [chosen] if chosen else ["egl", "osmesa"]:
+        env = dict(os.environ, MUJOCO_GL=backend)
+        probe = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True)
+        if probe.returncode == 0:
+            if backend != "egl" and not chosen:
+                print("warning: EGL could not start; rendering with OSMesa (slower)", file=sys.stderr)
+            os.environ["MUJOCO_GL"] = backend
+            return backend
+    tried = f"MUJOCO_GL={chosen}" if chosen else "EGL and OSMesa"
+    raise RenderError(f"off-screen rendering could not start with {tried}; {_INSTALL_HINT}")
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"1280x720"`` -> (1280, 720); both even, the height >= 90, and room beside the arena for the panel."""
+    try:
+        width, height = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"size {text!r} is not WIDTHxHEIGHT, e.g. 1280x720") from None
+    if height < 90 or width % 2 or height % 2:
+        raise ValueError(f"size {text!r}: width and height must be even and the height at least 90 pixels")
+    if width < _ARENA_ASPECT * height * 1.15:
+        raise ValueError(f"size {text!r} leaves no room for the panel beside the arena; use a width of at least "
+                         f"{int(np.ceil(_ARENA_ASPECT * height * 1.15))} for that height (e.g. 16:9)")
+    return width, height
+
+
+class VideoRecorder:
+    """Collects frames of a running testbed and writes them as an H.264 MP4.
+
+    Call it as the supervisor's ``on_period(testbed, status)``; call :meth:`close` to finish the file or
+    :meth:`abort` to drop it.
+
+    Args:
+        testbed: the testbed being filmed (its model is used read-only apart from visual quality settings).
+        path: the destination MP4.
+        target: target fraction per cell.
+        count: ``count(poses) -> counts``: robots per cell from poses (the supervisor's rule).
+        size: (width, height) of the video, pixels.
+        fps: frames per second of the video.
+        speed: simulated seconds per video second.
+        hold: seconds of video that repeat the last frame at the end.
+    """
+
+    def __init__(self, testbed, path: str | Path, target, count, size=(1280, 720), fps: int = 30,
+                 speed: float = 4.0, hold: float = 1.0):
+        import imageio.v2 as imageio
+        import mujoco
+
+        self.path = Path(path)
+        self.target = np.asarray(target, dtype=float)
+        self.count, self.fps, self.speed, self.hold = count, fps, speed, hold
+        self.width, self.height = size
+        self.arena_width = min(self.width, 2 * int(round(_ARENA_ASPECT * self.height / 2)))
+        model = testbed.model
+        model.vis.quality.shadowsize = 0
+        model.vis.quality.offsamples = 0
+        model.light_castshadow[:] = 0
+        model.mat_reflectance[:] = 0
+        self._renderer = mujoco.Renderer(model, self.height, self.arena_width)
+        self._camera = self._top_view(mujoco, model, testbed.data)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        handle, temp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".partial.mp4", dir=self.path.parent)
+        os.close(handle)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temp, 0o666 & ~umask)  # mkstemp makes it private; the video is an ordinary file
+        self._temp = Path(temp)
+        self._writer = imageio.get_writer(self._temp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
+                                          pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="error",
+                                          output_params=["-preset", "veryfast", "-crf", "23"])
+        self._next_time = None
+        self._last = None
+        self._arena = None  # (state key, image) of the last arena render
+        self.frames = 0
+        self.rendered = 0
+
+    @staticmethod
+    def _top_view(mujoco, model, data):
+        """A free camera straight down over the ``top`` camera's spot, at the distance that fits the arena."""
+        mujoco.mj_forward(model, data)
+        top = model.camera("top").id
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        camera.lookat[:] = (data.cam_xpos[top][0], data.cam_xpos[top][1], 0.0)
+        camera.elevation, camera.azimuth = -90.0, 90.0
+        half_height = 2.3 / 2  # the arena's 2 m plus the walls and a margin, m
+        camera.distance = half_height / np.tan(np.deg2rad(model.vis.global_.fovy) / 2)
+        return camera
+
+    def __call__(self, testbed, status) -> None:
+        if self._next_time is None:
+            self._next_time = testbed.time
+        while testbed.time >= self._next_time - 1e-9:
+            self._write(self._frame(testbed, status))
+            self._next_time += self.speed / self.fps
+
+    def _write(self, frame: np.ndarray) -> None:
+        self._writer.append_data(frame)
+        self._last = frame
+        self.frames += 1
+
+    def _frame(self, testbed, status) -> np.ndarray:
+        from PIL import Image, ImageDraw
+
+        data, model = testbed.data, testbed.model
+        # Parked robots (still to 0.1 mm and 1 mrad) and a still leader of the same colour give the same picture.
+        key = (np.round(data.qpos, 4).tobytes(), data.mocap_pos.tobytes(), model.geom_rgba.tobytes())
+        if self._arena is None or self._arena[0] != key:
+            self._renderer.update_scene(data, camera=self._camera)
+            self._arena = (key, self._renderer.render())
+            self.rendered += 1
+        arena = self._arena[1]
+        image = Image.new("RGB", (self.width, self.height), "white")
+        image.paste(Image.fromarray(arena), (0, 0))
+        draw = ImageDraw.Draw(image)
+        self._panel(draw, self.count(testbed.poses()), status, testbed.time)
+        return np.asarray(image)
+
+    def _panel(self, draw, counts: np.ndarray, status, time: float) -> None:
+        x0, w, h = self.arena_width, self.width - self.arena_width, self.height
+        scale = h / 720
+        font = _font(max(10, int(22 * scale)))
+        small = _font(max(8, int(16 * scale)))
+        pad = int(12 * scale)
+        label = status.action + (" (epsilon)" if status.random else "")
+        draw.text((x0 + pad, pad), f"k = {status.k}", fill="black", font=font)
+        draw.text((x0 + pad, pad + int(30 * scale)), label or "start", fill="black", font=font)
+        draw.text((x0 + pad, pad + int(64 * scale)), f"t = {time:6.1f} s", fill=(90, 90, 90), font=small)
+        fractions = counts / max(1, counts.sum())
+        base, top = h - int(40 * scale), int(140 * scale)
+        slot = (w - 2 * pad) / len(counts)
+        for v in range(len(counts)):
+            x = x0 + pad + v * slot
+            for k, (value, colour) in enumerate(((self.target[v], _RED), (fractions[v], _BLUE))):
+                bx = x + slot * (0.1 + 0.4 * k)
+                draw.rectangle([bx, base - (base - top) * value, bx + slot * 0.38, base], fill=colour)
+            draw.text((x + slot * 0.4, base + int(6 * scale)), str(v), fill="black", font=small)
+        draw.line([x0 + pad, base, x0 + w - pad, base], fill="black", width=max(1, int(2 * scale)))
+        legend = base + int(24 * scale)
+        draw.text((x0 + pad, min(legend, h - int(18 * scale))), "target", fill=_RED, font=small)
+        draw.text((x0 + pad + w // 2, min(legend, h - int(18 * scale))), "current", fill=_BLUE, font=small)
+
+    def close(self) -> Path:
+        """Repeat the last frame for ``hold`` seconds, finish the MP4 and move it into place."""
+        try:
+            if self._last is not None:
+                for _ in range(int(round(self.hold * self.fps))):
+                    self._write(self._last)
+            self._writer.close()
+        except BaseException:
+            self.abort()
+            raise
+        self._renderer.close()
+        os.replace(self._temp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the partial file."""
+        try:
+            self._writer.close()
+        except Exception:  # the writer may already be broken; the file goes either way
+            pass
+        self._renderer.close()
+        self._temp.unlink(missing_ok=True)
+
+
+def _font(size: int):
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=size)

@@ -1,0 +1,304 @@
+"""The supervisor: runs the herding Markov chain on the MuJoCo testbed with a trained leader policy.
+
+One iteration ``k`` (design.md, "One herding iteration on the testbed"):
+
+1. the robots have settled; each robot is counted in the cell that contains its centre, read from MuJoCo;
+2. the state ``(F_0..F_3, leader)`` is built from those counts and the policy picks an action (greedy, or
+   epsilon-greedy with the random action marked);
+3. a move glides the projected leader (blue) to the neighbouring cell's centre in ``leader_move_time`` simulated
+   seconds; a move off the grid leaves it in place. On Stay the leader turns red, and each robot in its cell is
+   sent, independently, to each neighbour cell ``u`` with probability ``beta`` (else it stays), which is the
+   multinomial repulsion of the count model robot by robot; a robot sent away gets the free goal slot of its new
+   cell nearest to it;
+4. the robots drive to their goal slots (``Testbed.drive_to``: position controller, OSQP barrier certificate,
+   wheel saturation) until all have arrived and stopped, or ``drive_timeout`` passes.
+
+After every iteration the counts from the poses are compared with the cells the supervisor assigned; a robot that
+did not arrive, or a cell count that differs, is recorded in that iteration's record and in the summary, never
+recounted silently. The run stops at the target (exact counts ``N T``, or ``MSE < mu`` when ``mu`` is given) or
+after ``max_iterations``.
+
+All randomness (initial placement and headings, the leader's start vertex, epsilon-greedy draws and repulsion) comes
+from the supervisor's one generator, seeded by ``SupervisorConfig.seed``, in a fixed order; a frame callback (the
+video) reads the simulation and draws nothing, so it cannot change the run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robotherd.barriers import ARENA
+from robotherd.graph import Graph, grid
+from robotherd.policy import Policy
+from robotherd.task import HerdingTask
+from robotherd.testbed import CONTROL_PERIOD, DriveReport, Testbed, cell_slots
+
+__all__ = ["ArenaGrid", "IterationRecord", "RunResult", "Status", "Supervisor", "SupervisorConfig"]
+
+
+@dataclass(frozen=True)
+class ArenaGrid:
+    """The arena split into a ``rows x cols`` grid of equal cells, numbered row-major from the top-left.
+
+    With the default arena x in [-1.6, 1.6] m, y in [-1, 1] m and 2x2 cells: cell 0 is x < 0, y > 0 (top left),
+    1 top right, 2 bottom left, 3 bottom right; a centre on a split line belongs to the right / lower cell.
+    """
+
+    rows: int = 2
+    cols: int = 2
+    arena: tuple[float, float, float, float] = ARENA
+
+    @property
+    def n_cells(self) -> int:
+        return self.rows * self.cols
+
+    def bounds(self, cell: int) -> tuple[float, float, float, float]:
+        """``(x_min, x_max, y_min, y_max)`` of ``cell``, m."""
+        x0, x1, y0, y1 = self.arena
+        r, c = divmod(cell, self.cols)
+        w, h = (x1 - x0) / self.cols, (y1 - y0) / self.rows
+        return x0 + c * w, x0 + (c + 1) * w, y1 - (r + 1) * h, y1 - r * h
+
+    def centre(self, cell: int) -> np.ndarray:
+        x0, x1, y0, y1 = self.bounds(cell)
+        return np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+
+    def cell_of(self, points: np.ndarray) -> np.ndarray:
+        """The cell (int, (n,)) containing each point of ``points`` (n, >=2), m; points outside clip to the edge."""
+        x0, x1, y0, y1 = self.arena
+        c = np.clip(np.floor((points[:, 0] - x0) / (x1 - x0) * self.cols), 0, self.cols - 1).astype(np.int64)
+        r = np.clip(np.floor((y1 - points[:, 1]) / (y1 - y0) * self.rows), 0, self.rows - 1).astype(np.int64)
+        # On a split line y = y1 - r h the point belongs to the lower cell: floor already gives it to row r.
+        return r * self.cols + c
+
+    def counts(self, points: np.ndarray) -> np.ndarray:
+        """Robots per cell (int64, (n_cells,)) from their centres."""
+        return np.bincount(self.cell_of(points), minlength=self.n_cells)
+
+    def graph(self) -> Graph:
+        return grid(self.rows, self.cols)
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """Settings of one testbed experiment."""
+
+    beta: float = 0.1
+    """Probability that a robot in the leader's cell is sent to each neighbour cell on Stay."""
+    epsilon: float = 0.0
+    """Probability of a uniformly random action instead of the policy's greedy one."""
+    max_iterations: int = 200
+    """Iteration cap."""
+    seed: int = 0
+    """Seed of the supervisor's generator (placement, leader start, epsilon draws, repulsion)."""
+    mu: float | None = None
+    """None: stop at the exact target counts; else stop when MSE < mu."""
+    drive_timeout: float = 60.0
+    """Simulated seconds a drive to the goal slots may take before its robots are reported as not arrived."""
+    leader_move_time: float = 1.0
+    """Simulated seconds the leader disc takes to glide to a neighbouring cell."""
+    stay_hold_time: float = 0.5
+    """Simulated seconds the red leader is shown on Stay before the robots are sent."""
+
+
+@dataclass
+class IterationRecord:
+    """What happened in iteration ``k`` (counts and poses after it)."""
+
+    k: int
+    action: str
+    random: bool
+    leader: int
+    counts: list[int]
+    assigned: list[int]
+    sim_time: float
+    poses: list[list[float]]
+    not_arrived: list[int]
+    collisions: int = 0
+    boundary_violations: int = 0
+    saturations: int = 0
+    qp_failures: int = 0
+
+    @property
+    def consistent(self) -> bool:
+        """Counts from the poses equal the cells the supervisor assigned, and every robot arrived."""
+        return self.counts == self.assigned and not self.not_arrived
+
+    def to_dict(self) -> dict:
+        return {"k": self.k, "action": self.action, "random": self.random, "leader": self.leader,
+                "counts": self.counts, "assigned": self.assigned, "sim_time": self.sim_time, "poses": self.poses,
+                "not_arrived": self.not_arrived, "collisions": self.collisions,
+                "boundary_violations": self.boundary_violations, "saturations": self.saturations,
+                "qp_failures": self.qp_failures}
+
+
+@dataclass
+class RunResult:
+    """The whole experiment."""
+
+    reached: bool
+    iterations: int
+    initial_counts: list[int]
+    final_counts: list[int]
+    final_poses: list[list[float]]
+    sim_time: float
+    history: list[IterationRecord] = field(default_factory=list)
+
+    def total(self, name: str) -> int:
+        return int(sum(getattr(r, name) for r in self.history))
+
+    @property
+    def not_arrived(self) -> int:
+        """Robot-iterations in which a robot did not reach its goal slot."""
+        return sum(len(r.not_arrived) for r in self.history)
+
+    @property
+    def mismatches(self) -> int:
+        """Iterations whose counts from poses differ from the assigned cells."""
+        return sum(r.counts != r.assigned for r in self.history)
+
+
+@dataclass
+class Status:
+    """What a frame callback may show: the iteration, the action under way and the live leader mode."""
+
+    k: int = 0
+    action: str = ""
+    random: bool = False
+
+
+class Supervisor:
+    """Runs ``policy`` on a :class:`Testbed` of ``sum(initial_counts)`` robots.
+
+    Args:
+        policy: a trained policy for this grid (its D and target are used; its own N need not be the robots').
+        initial_counts: robots per cell at the start.
+        config: the experiment's settings.
+        grid_: the arena's cells (default 2x2).
+    """
+
+    def __init__(self, policy: Policy, initial_counts, config: SupervisorConfig = SupervisorConfig(),
+                 grid_: ArenaGrid = ArenaGrid()):
+        if policy.task.graph != grid_.graph():
+            raise ValueError(f"policy is for graph {policy.task.graph!r}; the testbed's cells form "
+                             f"{grid_.graph()!r}")
+        counts = np.asarray(initial_counts)
+        n = int(counts.sum()) if counts.ndim == 1 else 0
+        if counts.shape != (grid_.n_cells,) or n < 1 or np.any(counts < 0):
+            raise ValueError(f"initial counts {counts.tolist()} must be {grid_.n_cells} whole numbers >= 0 "
+                             f"with at least one robot")
+        if not 0 <= config.epsilon <= 1:
+            raise ValueError(f"epsilon is {config.epsilon!r}; it must be in [0, 1]")
+        if not isinstance(config.max_iterations, int) or config.max_iterations < 1:
+            raise ValueError(f"max_iterations is {config.max_iterations!r}; it must be an integer >= 1")
+        base = policy.task
+        # The task of the robots: N robots, the policy's target, D and graph; beta and the stop rule are ours.
+        self.task = HerdingTask(base.graph, config.beta, n, tuple(counts / n), tuple(base.target_fractions),
+                                base.D, config.mu if config.mu is not None else base.mu, config.mu is None)
+        self.policy, self.config, self.grid = policy, config, grid_
+        self.rng = np.random.default_rng(config.seed)
+        self.slots = [cell_slots(*grid_.bounds(v), n=n) for v in range(grid_.n_cells)]
+        self.cell = np.repeat(np.arange(grid_.n_cells), counts)  # assigned cell of each robot
+        self.slot = np.empty(n, dtype=np.int64)
+        for v in range(grid_.n_cells):
+            robots = np.flatnonzero(self.cell == v)
+            self.slot[robots] = self.rng.choice(n, size=len(robots), replace=False)
+        headings = self.rng.uniform(-np.pi, np.pi, size=n)
+        self.testbed = Testbed(n_robots=n, initial=np.column_stack([self._goals(), headings]))
+        self.leader = int(self.rng.integers(grid_.n_cells))
+        self.status = Status()
+
+    def _goals(self) -> np.ndarray:
+        return np.array([self.slots[c][s] for c, s in zip(self.cell, self.slot)])
+
+    def counts(self) -> np.ndarray:
+        """Robots per cell from their MuJoCo poses."""
+        return self.grid.counts(self.testbed.poses())
+
+    def _assigned_counts(self) -> np.ndarray:
+        return np.bincount(self.cell, minlength=self.grid.n_cells)
+
+    def _hold(self, seconds: float, on_period, leader_path=None) -> None:
+        """Advance the simulation ``seconds`` with the robots parked, optionally gliding the leader."""
+        periods = max(1, int(round(seconds / CONTROL_PERIOD)))
+        for p in range(1, periods + 1):
+            if leader_path is not None:
+                start, end = leader_path
+                self.testbed.set_leader(*(start + (end - start) * p / periods))
+            self.testbed.step()
+            if on_period is not None:
+                on_period(self.testbed, self.status)
+
+    def _repel(self) -> None:
+        """Send each robot in the leader's cell to a neighbour cell with probability beta each, to a free slot."""
+        v = self.leader
+        rates = self.task.rates
+        neighbours = [int(u) for u in rates.neighbours[v] if u >= 0]
+        probabilities = [float(b) for b in rates.beta[v][: len(neighbours)]]
+        choices = neighbours + [v]
+        probabilities.append(1.0 - sum(probabilities))
+        poses = self.testbed.poses()
+        for robot in np.flatnonzero(self.cell == v):
+            u = choices[self.rng.choice(len(choices), p=probabilities)]
+            if u == v:
+                continue
+            taken = set(self.slot[self.cell == u].tolist())
+            free = [s for s in range(len(self.slots[u])) if s not in taken]
+            distance = np.linalg.norm(self.slots[u][free] - poses[robot, :2], axis=1)
+            self.cell[robot], self.slot[robot] = u, free[int(np.argmin(distance))]
+
+    def run(self, on_period: Callable[[Testbed, Status], None] | None = None,
+            on_iteration: Callable[[IterationRecord], None] | None = None) -> RunResult:
+        """Run the experiment.
+
+        ``on_period(testbed, status)`` is called after every control period (and once at the start),
+        ``on_iteration(record)`` after every iteration; neither may change the simulation.
+        """
+        tb, config, graph = self.testbed, self.config, self.task.graph
+        tb.set_leader(*self.grid.centre(self.leader))
+        tb.set_leader_mode("move")
+        if on_period is not None:
+            on_period(tb, self.status)
+        initial = self.counts()
+        history: list[IterationRecord] = []
+        counts = initial
+        for k in range(1, config.max_iterations + 1):
+            if self.task.is_terminal(counts):
+                break
+            action, was_random = self.policy.act(counts, self.leader, rng=self.rng, epsilon=config.epsilon)
+            name = graph.action_names[action]
+            self.status = Status(k, name, bool(was_random))
+            report: DriveReport | None = None
+            if action == graph.stay:
+                tb.set_leader_mode("stay")
+                self._hold(config.stay_hold_time, on_period)
+                self._repel()
+                report = tb.drive_to(self._goals(), config.drive_timeout,
+                                     on_step=None if on_period is None else lambda t: on_period(t, self.status))
+            else:
+                tb.set_leader_mode("move")
+                target = int(graph.move[self.leader, action])
+                path = (self.grid.centre(self.leader), self.grid.centre(target)) if target != self.leader else None
+                self._hold(config.leader_move_time, on_period, path)
+                self.leader = target
+            counts = self.counts()
+            record = IterationRecord(
+                k=k, action=name, random=bool(was_random), leader=self.leader, counts=counts.tolist(),
+                assigned=self._assigned_counts().tolist(), sim_time=round(tb.time, 6),
+                poses=np.round(tb.poses(), 6).tolist(),
+                not_arrived=[] if report is None else np.flatnonzero(~report.arrived).tolist(),
+                collisions=0 if report is None else report.collisions,
+                boundary_violations=0 if report is None else report.boundary_violations,
+                saturations=0 if report is None else report.saturations,
+                qp_failures=0 if report is None else report.qp_failures,
+            )
+            history.append(record)
+            if on_iteration is not None:
+                on_iteration(record)
+        poses = tb.poses()
+        return RunResult(reached=self.task.is_terminal(counts), iterations=len(history),
+                         initial_counts=initial.tolist(), final_counts=counts.tolist(),
+                         final_poses=np.round(poses, 6).tolist(), sim_time=round(tb.time, 6), history=history)
