@@ -51,6 +51,7 @@ __all__ = ["ARENA", "BarrierConfig", "BarrierCertificate", "QuadraticProgram"]
 
 ARENA = (-1.6, 1.6, -1.0, 1.0)
 """Arena bounds (x_min, x_max, y_min, y_max), m."""
+_OSQP_INFINITY = osqp.constant("OSQP_INFTY")
 
 
 @dataclass(frozen=True)
@@ -108,9 +109,9 @@ class QuadraticProgram:
     wheel_limit: float
 
     def inequalities(self) -> tuple[sparse.csc_matrix, np.ndarray]:
-        """``G z <= h`` equivalent to ``l <= A z <= u`` (infinite sides dropped), the form qpsolvers takes."""
-        finite_lo = np.isfinite(self.l)
-        finite_hi = np.isfinite(self.u)
+        """``G z <= h`` equivalent to ``l <= A z <= u`` (sides at OSQP's infinity dropped), for qpsolvers."""
+        finite_lo = self.l > -_OSQP_INFINITY
+        finite_hi = self.u < _OSQP_INFINITY
         G = sparse.vstack([-self.A[finite_lo], self.A[finite_hi]], format="csc")
         return G, np.concatenate([-self.l[finite_lo], self.u[finite_hi]])
 
@@ -237,11 +238,16 @@ class BarrierCertificate:
                              check_termination=c.check_termination, adaptive_rho_interval=c.adaptive_rho_interval,
                              polishing=c.polish, warm_starting=True, verbose=False, scaling=c.scaling)
         else:
-            self._osqp.update(q=q, l=lower, u=upper, Ax=A_values)
-        result = self._osqp.solve(raise_error=False)
-        if result.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
+            # The compiled solver that OSQP.update/OSQP.solve wrap: the wrappers' argument handling and result
+            # namespaces cost about 25 us a step, a third of the budget. Same calls, same results.
+            solver = self._osqp._solver
+            solver.update_data_vec(q=q, l=lower, u=upper)
+            solver.update_data_mat(P_x=None, P_i=None, A_x=A_values, A_i=None)
+        solver = self._osqp._solver
+        solver.solve()
+        if solver.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
             return None
-        return result.x.reshape(-1, 2) * self.config.wheel_limit
+        return solver.solution.x.reshape(-1, 2) * self.config.wheel_limit
 
     def filter(self, poses: np.ndarray, u_nominal: np.ndarray) -> np.ndarray:
         """Safe wheel speeds (n, 2) in rad/s for poses (n, 3) and nominal point velocities (n, 2) in m/s.
@@ -301,7 +307,7 @@ def _qp_numbers(poses, u_nominal, pair_i, pair_j, A_slot, d, axle_length, v_scal
             A_values[A_slot[4 * p + col]] = ex * K[a, 0, col] + ey * K[a, 1, col]
             A_values[A_slot[4 * p + 2 + col]] = -(ex * K[b, 0, col] + ey * K[b, 1, col])
         lower[p] = -gamma * h * h * h / (2.0 * v_scale * dist)
-        upper[p] = np.inf
+        upper[p] = _OSQP_INFINITY
     kappa = boundary_gain / v_scale
     base = 4 * n_pairs
     for k in range(n):

@@ -1,7 +1,6 @@
 """The barrier QP: agrees with a reference solve, keeps its constraints, falls back in one documented way."""
 
 import numpy as np
-import osqp
 import pytest
 
 from robotherd.barriers import BarrierCertificate, BarrierConfig
@@ -54,22 +53,20 @@ def test_head_on_pair_is_slowed_down():
     assert np.abs(wheels).max() < 1.0  # nominal would be 12.5 rad/s straight at each other
 
 
-def test_injected_failure_takes_the_fallback(monkeypatch):
-    barrier = BarrierCertificate(4)
+def test_injected_failure_takes_the_fallback():
     poses, u = random_state(np.random.default_rng(2), n=4)
-    barrier.filter(poses, u)
-
-    def broken_solve(self, raise_error=False):
-        result = original(self, raise_error=raise_error)
-        result.info.status_val = osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE
-        result.x[:] = np.nan
-        return result
-
-    original = osqp.OSQP.solve
-    monkeypatch.setattr(osqp.OSQP, "solve", broken_solve)
+    barrier = BarrierCertificate(4, BarrierConfig(max_iter=1))  # OSQP stops unsolved: a genuine failure
     wheels = barrier.filter(poses, u)
     assert barrier.failures == 1
     np.testing.assert_array_equal(wheels, np.zeros((4, 2)))
+
+
+def test_a_non_finite_solution_takes_the_fallback(monkeypatch):
+    poses, u = random_state(np.random.default_rng(2), n=4)
+    barrier = BarrierCertificate(4)
+    monkeypatch.setattr(barrier, "_solve_osqp", lambda poses, u: np.full((4, 2), np.nan))
+    np.testing.assert_array_equal(barrier.filter(poses, u), np.zeros((4, 2)))
+    assert barrier.failures == 1
     monkeypatch.undo()
     assert np.all(np.isfinite(barrier.filter(poses, u))) and barrier.failures == 1
 

@@ -1,10 +1,10 @@
 """The testbed: wheels move the robots as they should, drive_to herds them safely, input is checked."""
 
 import numpy as np
-import osqp
 import pytest
 
 from robotherd import testbed as tb
+from robotherd.barriers import BarrierConfig
 from robotherd.control import AXLE_LENGTH, WHEEL_RADIUS
 
 CELLS = [(-1.6, 0.0, 0.0, 1.0), (0.0, 1.6, 0.0, 1.0), (-1.6, 0.0, -1.0, 0.0), (0.0, 1.6, -1.0, 0.0)]
@@ -90,20 +90,18 @@ def test_same_seed_same_trajectory():
 
 def test_injected_solver_failure_stops_the_robots_and_is_reported(monkeypatch):
     testbed = tb.Testbed(seed=2)
-    original = osqp.OSQP.solve
-
-    def broken_solve(self, raise_error=False):
-        result = original(self, raise_error=raise_error)
-        result.info.status_val = osqp.SolverStatus.OSQP_MAX_ITER_REACHED
-        result.x[:] = np.nan
-        return result
-
-    monkeypatch.setattr(osqp.OSQP, "solve", broken_solve)
+    monkeypatch.setattr(testbed.barrier, "_solve_osqp", lambda poses, u: np.full((10, 2), np.nan))
     commands = []
     report = testbed.drive_to(tb.cell_slots(*CELLS[0]), timeout=0.5,
                               on_step=lambda t: commands.append(t.data.ctrl.copy()))
     assert report.qp_failures == report.steps > 0
-    assert np.all(np.isfinite(commands)) and np.all(np.array(commands) == 0.0)
+    assert np.all(np.array(commands) == 0.0)
+
+
+def test_unsolved_qp_counts_as_failure_in_drive_to():
+    testbed = tb.Testbed(seed=2, barrier=BarrierConfig(max_iter=1))
+    report = testbed.drive_to(tb.cell_slots(*CELLS[0]), timeout=0.2)
+    assert report.qp_failures == report.steps > 0 and not report.arrived.any()
 
 
 def test_poses_leader_and_reset():
