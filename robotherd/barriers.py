@@ -22,11 +22,13 @@ the QP, so a later saturation never undoes the safety constraints.
 
 Scaling (what the solver sees): the variables are ``z = w / w_max`` and velocities are divided by ``R w_max``
 (0.2 m/s), so ``K_i = J_i / R`` has entries of order one; each pair row is divided by ``2 R w_max |p_i - p_j|``.
-This changes no solution, only the conditioning, and keeps OSQP's setup-time scaling valid for later updates.
+This changes no solution, only the conditioning; OSQP's own equilibration is therefore off (``scaling=0``), which
+also makes each step's matrix update cheaper. ``P`` is constant: ``M(theta)'M(theta) = diag(1, d^2)``.
 
 Solver: OSQP is set up once with a fixed sparsity pattern (all pairs and all boundary rows are always present) and
-each control step only updates ``P``, ``q``, ``A``, ``l``, ``u`` and solves warm-started from the previous step's
-primal and dual solution. ``adaptive_rho_interval`` is fixed (OSQP's default picks it from the measured setup time,
+each control step only updates ``q``, ``A``, ``l``, ``u`` and solves warm-started from the previous step's primal
+and dual solution. Polishing is off (it prints to stdout whenever no constraint is active); instead the tolerances
+are tight (3e-7 scaled, about 4e-5 rad/s) and ``check_termination`` is 5 so the warm start pays off. ``adaptive_rho_interval`` is fixed (OSQP's default picks it from the measured setup time,
 which would make trajectories depend on the machine's speed). Alternatively, ``solver="<name>"`` solves each step
 from scratch through ``qpsolvers.solve_qp`` with that solver.
 

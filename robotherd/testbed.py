@@ -12,7 +12,7 @@ the simulation (the free joint of each chassis), commands are held for one perio
     u = position_controller(c, g)          single-integrator velocity of the projected point, m/s
     u = right_hand_rule(u, p)              symmetric deadlocks: pass on the right (robotherd.control)
     w = BarrierCertificate.filter(pose, u) safe wheel speeds within +-12.5 rad/s (robotherd.barriers)
-    w = saturate_wheels(w)                 ratio-keeping saturation (a no-op unless the solver overshoots)
+    w = saturate_wheels(w)                 ratio-keeping saturation (a safety net: the QP bounds the wheels)
 
 and measures, at every period, what the Robotarium judges:
 
