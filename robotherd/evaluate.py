@@ -1,0 +1,190 @@
+"""Evaluate a policy with the paper's test protocol on the count core, compiled.
+
+Each run starts from the task's initial counts with the leader at a uniformly random vertex and follows the
+policy (greedy by default, ties broken at random; epsilon-greedy with ``epsilon > 0``) until the terminal set
+(``MSE < mu`` or the exact target) or ``max_iterations``. The figures are over all runs, a run that did not
+terminate counting as ``max_iterations`` (so its mean is a lower bound when ``success_rate < 1``); ``std`` is the
+population standard deviation, ``p90`` numpy's linearly interpolated 90th percentile.
+
+The state a policy sees is discretized with the policy's own D and the evaluated task's N, so a policy trained at
+one N can be tried at another; the task's graph and D must match the table.
+
+Command line: ``python -m robotherd.evaluate --policy sarsa [--agents ...] [--json]`` (``--help`` for all).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from robotherd import cli
+from robotherd.policy import Policy, load_policy
+from robotherd.swarm import step_inplace
+from robotherd.tabular import _f_index, _is_terminal, _kernel_args, _sq_error, _uniform_int, choose_action
+from robotherd.task import HerdingTask
+
+__all__ = ["EvaluationResult", "evaluate", "main"]
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """Iterations to termination over ``runs`` test runs.
+
+    Attributes:
+        mean, std, median, p90: of ``iterations`` (std with ddof=0).
+        success_rate: fraction of runs that terminated within ``max_iterations``.
+        runs: number of runs.
+        iterations: ``(runs,)`` int64, iterations of each run (``max_iterations`` for a run that did not end).
+        terminated: ``(runs,)`` bool.
+        seconds: wall time of the compiled evaluation (s).
+    """
+
+    mean: float
+    std: float
+    median: float
+    p90: float
+    success_rate: float
+    runs: int
+    iterations: np.ndarray = field(repr=False)
+    terminated: np.ndarray = field(repr=False)
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        """The summary figures as a JSON-ready dict (no arrays)."""
+        return {"mean": self.mean, "std": self.std, "median": self.median, "p90": self.p90,
+                "success_rate": self.success_rate, "runs": self.runs}
+
+
+@numba.njit(cache=True)
+def _evaluate_kernel(q, policy_d, epsilon, runs, max_iterations, initial, exact, target_counts, target_fractions,
+                     mu, task_d, move, stay, neighbours, conditional, rng, iterations, terminated):
+    m = initial.shape[0]
+    n = 0
+    for v in range(m):
+        n += initial[v]
+    counts = np.empty(m, dtype=np.int64)
+    for r in range(runs):
+        counts[:] = initial
+        leader = _uniform_int(m, rng)
+        f_index = _f_index(counts, policy_d, n)
+        sq = _sq_error(counts, n, target_fractions)
+        done = _is_terminal(counts, sq, exact, target_counts, mu)
+        k = 0
+        while not done and k < max_iterations:
+            a, _ = choose_action(q[f_index * m + leader], epsilon, rng)
+            leader = step_inplace(counts, leader, a, move, stay, neighbours, conditional, rng)
+            k += 1
+            if a == stay:
+                f_index = _f_index(counts, policy_d, n)
+                sq = _sq_error(counts, n, target_fractions)
+                done = _is_terminal(counts, sq, exact, target_counts, mu)
+        iterations[r] = k
+        terminated[r] = done
+
+
+def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 1000, max_iterations: int = 1000,
+             seed: int = 0, epsilon: float = 0.0) -> EvaluationResult:
+    """Run the test protocol (module docstring) and summarize it.
+
+    Args:
+        policy: a :class:`Policy`, or a name or path for :func:`load_policy`.
+        task: the task to test on (default the policy's own); its graph and D must match the policy's.
+        runs: number of test runs (>= 1).
+        max_iterations: iterations per run at most (>= 1).
+        seed: seed of the PCG64 generator behind the leader starts, ties, exploration and repulsion.
+        epsilon: exploration probability in [0, 1] (0: greedy).
+    """
+    if not isinstance(policy, Policy):
+        policy = load_policy(policy)
+    task = policy.task if task is None else task
+    if task.graph != policy.task.graph:
+        raise ValueError(f"the task's graph {task.graph!r} is not the policy's {policy.task.graph!r}")
+    if task.D != policy.task.D:
+        raise ValueError(f"the task's D={task.D} is not the policy's D={policy.task.D}; the table is indexed by D")
+    for name, value in (("runs", runs), ("max_iterations", max_iterations)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} is {value!r}; it must be an integer >= 1")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed is {seed!r}; it must be an integer >= 0")
+    if not 0 <= epsilon <= 1:
+        raise ValueError(f"epsilon is {epsilon!r}; it must be in [0, 1]")
+    rng = np.random.default_rng(seed)
+    iterations = np.zeros(runs, dtype=np.int64)
+    terminated = np.zeros(runs, dtype=np.bool_)
+    start = time.perf_counter()
+    _evaluate_kernel(policy.flat, int(policy.task.D), float(epsilon), int(runs), int(max_iterations),
+                     *_kernel_args(task), rng, iterations, terminated)
+    seconds = time.perf_counter() - start
+    return EvaluationResult(
+        mean=float(iterations.mean()), std=float(iterations.std()), median=float(np.median(iterations)),
+        p90=float(np.percentile(iterations, 90)), success_rate=float(terminated.mean()), runs=int(runs),
+        iterations=iterations, terminated=terminated, seconds=seconds,
+    )
+
+
+def _parser() -> cli.ArgumentParser:
+    parser = cli.ArgumentParser(
+        prog="python -m robotherd.evaluate",
+        description="Test a herding policy the paper's way: runs from the initial distribution with a uniformly "
+                    "random leader start, greedy actions (ties at random), until the terminal set or the "
+                    "iteration cap. Task settings default to the policy's own metadata.",
+        epilog="Figures are over all runs; a run that did not terminate counts as --max-iterations. "
+               "Bad values exit with status 2.",
+    )
+    parser.add_argument("--policy", required=True, metavar="NAME|PATH",
+                        help="a shipped policy name (sarsa, qlearning, sarsa-n100-d10, ...) or a .npz file")
+    parser.add_argument("--agents", type=cli.positive_int, metavar="N", help="number of followers N "
+                        "(default: the policy's)")
+    parser.add_argument("--beta", type=cli.positive_float, help="repulsion rate per edge (default: the policy's)")
+    parser.add_argument("--D", type=cli.positive_int, help="discretization levels; must be the policy's")
+    target = parser.add_mutually_exclusive_group()
+    target.add_argument("--mu", type=cli.positive_float, help="terminate when MSE < MU (default: the policy's)")
+    target.add_argument("--exact", action="store_true", help="terminate on the exact target counts N*T")
+    parser.add_argument("--runs", type=cli.positive_int, default=1000, help="number of test runs")
+    parser.add_argument("--max-iterations", type=cli.positive_int, default=1000, help="iteration cap per run")
+    parser.add_argument("--seed", type=cli.non_negative_int, default=0, help="seed of the test runs")
+    parser.add_argument("--epsilon", type=cli.probability, default=0.0,
+                        help="exploration probability (0: greedy)")
+    parser.add_argument("--json", action="store_true",
+                        help="print one JSON object {mean, std, median, p90, success_rate, runs} last")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    policy = load_policy(args.policy)
+    base = policy.task
+    changes = {}
+    if args.agents is not None:
+        changes["n_agents"] = args.agents
+    if args.beta is not None:
+        changes["beta"] = args.beta
+    if args.D is not None:
+        changes["D"] = args.D
+    if args.mu is not None:
+        changes.update(mu=args.mu, exact=False)
+    if args.exact:
+        changes["exact"] = True
+    task = HerdingTask(base.graph, changes.get("beta", base.beta), changes.get("n_agents", base.n_agents),
+                       base.initial, base.target, changes.get("D", base.D), changes.get("mu", base.mu),
+                       changes.get("exact", base.exact)) if changes else base
+    result = evaluate(policy, task, runs=args.runs, max_iterations=args.max_iterations, seed=args.seed,
+                      epsilon=args.epsilon)
+    end = f"exact target {np.round(task.target_fractions * task.n_agents).astype(int).tolist()}" if task.exact \
+        else f"MSE < {task.mu:g}"
+    print(f"{policy.path or policy}: {policy.algorithm}, N={task.n_agents}, beta={task.beta}, D={task.D}, {end}")
+    print(f"{result.runs} runs ({result.seconds:.3f} s): mean {result.mean:.2f} iterations, std {result.std:.2f}, "
+          f"median {result.median:g}, p90 {result.p90:g}, success {100 * result.success_rate:.1f}%")
+    if args.json:
+        print(json.dumps(result.to_dict()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli.run(main, "python -m robotherd.evaluate"))

@@ -1,0 +1,272 @@
+"""Policy files: a Q table with the task and training settings it belongs to.
+
+A policy file ``NAME.npz`` (numpy's zip format, compressed, read with ``allow_pickle=False``) holds
+
+* ``q``: float64, shape ``(D+1,)*M + (M, A)`` over ``(F_0, ..., F_{M-1}, leader, action)`` (see
+  :mod:`robotherd.tabular`);
+* ``metadata``: one JSON string, with ``format`` ``"robotherd-policy"``, ``format_version`` 1, ``algorithm``
+  (``sarsa``, ``qlearning`` or ``value-iteration``), ``task`` (:meth:`HerdingTask.to_dict`: graph, beta, N, D, mu or
+  exact, initial, target), ``training`` (alpha, gamma, epsilon schedule, episodes, max_iterations, steps, seed, ...
+  for the TD algorithms; free for value iteration), ``q_shape``, ``q_sha256`` (sha256 of the table's C-order
+  little-endian float64 bytes), ``robotherd_version``, ``created`` (UTC, ISO 8601) and optional ``evaluation``
+  and ``notes``.
+
+:func:`load_policy` checks all of it and raises one ``ValueError`` naming the problem. :func:`save_policy` writes
+through a temporary file and ``os.replace``, so a reader never sees half a file.
+
+Names: ``load_policy("sarsa")`` reads ``policies/sarsa.npz`` of the repository; anything containing a path
+separator or ending in ``.npz``, or an existing file, is read as a path.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import re
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+import robotherd
+from robotherd.graph import from_adjacency, grid
+from robotherd.tabular import _f_index_of, atomic_savez, table_shape
+from robotherd.task import HerdingTask
+
+__all__ = ["POLICY_ALGORITHMS", "POLICY_DIR", "Policy", "load_policy", "policy_names", "resolve_policy",
+           "save_policy", "task_from_dict"]
+
+POLICY_ALGORITHMS = ("sarsa", "qlearning", "value-iteration")
+POLICY_DIR = Path(robotherd.__file__).resolve().parent.parent / "policies"
+FORMAT = "robotherd-policy"
+FORMAT_VERSION = 1
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+_TD_TRAINING_KEYS = ("alpha", "gamma", "epsilon", "epsilon_decay", "episodes", "max_iterations", "steps", "seed")
+
+
+def table_sha256(q: np.ndarray) -> str:
+    """sha256 of the table's C-order little-endian float64 bytes."""
+    return hashlib.sha256(np.ascontiguousarray(q, dtype="<f8").tobytes()).hexdigest()
+
+
+def task_from_dict(spec: Mapping) -> HerdingTask:
+    """Rebuild a :class:`HerdingTask` from :meth:`HerdingTask.to_dict`'s output."""
+    graph_spec = spec["graph"]
+    shape = graph_spec.get("shape")
+    graph = grid(*shape) if shape else from_adjacency(graph_spec["adjacency"])
+    beta = spec["beta"]
+    if isinstance(beta, list):
+        beta = {(int(v), int(u)): float(b) for v, u, b in beta}
+    task = HerdingTask(graph, beta, int(spec["n_agents"]), tuple(spec["initial"]), tuple(spec["target"]),
+                       int(spec["D"]), float(spec["mu"]) if spec.get("mu") is not None else 0.0025,
+                       bool(spec["exact"]))
+    if task.graph.to_dict() != graph_spec:
+        raise ValueError(f"graph {graph_spec} does not rebuild to itself")
+    return task
+
+
+class Policy:
+    """A loaded (or freshly trained) Q table with its task.
+
+    Attributes:
+        q: the table, shape ``(D+1,)*M + (M, A)``.
+        task: the :class:`HerdingTask` it was made for.
+        metadata: the file's metadata dict (empty for an unsaved policy's optional fields).
+        path: the file it came from, if any.
+    """
+
+    def __init__(self, q: np.ndarray, task: HerdingTask, metadata: dict | None = None, path: Path | None = None):
+        expected = table_shape(task)
+        if q.shape != expected:
+            raise ValueError(f"Q table has shape {q.shape}; the task (M={task.n_vertices}, D={task.D}, "
+                             f"A={task.graph.n_actions}) needs {expected}")
+        self.q = q
+        self.task = task
+        self.metadata = dict(metadata or {})
+        self.path = path
+        self._flat = q.reshape(-1, q.shape[-1])
+
+    @property
+    def algorithm(self) -> str | None:
+        return self.metadata.get("algorithm")
+
+    @property
+    def flat(self) -> np.ndarray:
+        """The table as ``(n_states, A)`` rows indexed by :func:`robotherd.tabular.state_index`."""
+        return self._flat
+
+    def values(self, counts, leader: int) -> np.ndarray:
+        """The A action values at ``counts`` (any total, discretized with the policy's D) and ``leader``."""
+        counts = np.asarray(counts)
+        m = self.task.n_vertices
+        if counts.shape != (m,) or np.any(counts < 0) or np.any(counts != np.round(counts)) or counts.sum() < 1:
+            raise ValueError(f"counts {counts.tolist()} must be {m} whole numbers >= 0 with a positive sum")
+        leader = self.task.check_leader(leader)
+        counts = counts.astype(np.int64)
+        n, d = int(counts.sum()), self.task.D
+        f = (2 * d * counts + n) // (2 * n)
+        return self._flat[int(_f_index_of(f, d)) * m + leader]
+
+    def act(self, counts, leader: int, rng: np.random.Generator | None = None, epsilon: float = 0.0):
+        """The epsilon-greedy action at ``counts`` and ``leader``; returns ``(action, was_random)``.
+
+        The counts may sum to any N (the state is ``F_v = floor(D n_v / N + 1/2)`` with the policy's D). With
+        probability ``epsilon`` the action is uniform over the A actions (``was_random`` True); otherwise it is the
+        greedy one, ties broken uniformly with ``rng``, or the lowest tied action when ``rng`` is None.
+        """
+        if not (0 <= epsilon <= 1):
+            raise ValueError(f"epsilon is {epsilon!r}; it must be in [0, 1]")
+        if epsilon > 0 and rng is None:
+            raise ValueError("epsilon > 0 needs a numpy Generator rng")
+        row = self.values(counts, leader)
+        n_actions = row.shape[0]
+        if epsilon > 0 and rng.random() < epsilon:
+            return int(rng.integers(n_actions)), True
+        best = np.flatnonzero(row == row.max())
+        if rng is None or best.size == 1:
+            return int(best[0]), False
+        return int(best[rng.integers(best.size)]), False
+
+    def __repr__(self) -> str:
+        where = f" from {str(self.path)!r}" if self.path else ""
+        return f"Policy({self.algorithm}, N={self.task.n_agents}, D={self.task.D}{where})"
+
+
+def save_policy(path: str | Path, q: np.ndarray, task: HerdingTask, algorithm: str, training: dict | None = None,
+                evaluation: dict | None = None, notes: str | None = None) -> Path:
+    """Write a policy file atomically (temporary file + ``os.replace``) and return its path.
+
+    Args:
+        path: the file to write (``.npz`` recommended).
+        q: the table, shape ``(D+1,)*M + (M, A)`` (a flat ``(n_states, A)`` table is reshaped).
+        task: the task it was made for.
+        algorithm: ``sarsa``, ``qlearning`` or ``value-iteration``.
+        training: settings and figures of its making (for sarsa/qlearning at least alpha, gamma, epsilon,
+            epsilon_decay, episodes, max_iterations, steps, seed).
+        evaluation: optional evaluation figures to record.
+        notes: optional free text.
+
+    Raises:
+        ValueError: an unknown algorithm, a table of the wrong shape or with non-finite values, missing training
+            settings.
+    """
+    if algorithm not in POLICY_ALGORITHMS:
+        raise ValueError(f"algorithm is {algorithm!r}; known: {', '.join(POLICY_ALGORITHMS)}")
+    shape = table_shape(task)
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != shape:
+        if q.size != int(np.prod(shape)):
+            raise ValueError(f"Q table has shape {q.shape}; the task needs {shape}")
+        q = q.reshape(shape)
+    if not np.all(np.isfinite(q)):
+        raise ValueError("Q table has non-finite values")
+    training = dict(training or {})
+    if algorithm != "value-iteration":
+        missing = [k for k in _TD_TRAINING_KEYS if k not in training]
+        if missing:
+            raise ValueError(f"training settings lack {', '.join(missing)}")
+    metadata = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "algorithm": algorithm,
+        "task": task.to_dict(),
+        "training": training,
+        "q_shape": list(shape),
+        "q_sha256": table_sha256(q),
+        "robotherd_version": robotherd.__version__,
+        "created": datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat(),
+    }
+    if evaluation is not None:
+        metadata["evaluation"] = evaluation
+    if notes is not None:
+        metadata["notes"] = notes
+    text = json.dumps(metadata, sort_keys=True, allow_nan=False)
+    atomic_savez(path, q=q, metadata=np.array(text))
+    return Path(path)
+
+
+def policy_names() -> list[str]:
+    """Names of the shipped policies (``policies/*.npz``)."""
+    return sorted(p.stem for p in POLICY_DIR.glob("*.npz") if not p.name.endswith(".checkpoint.npz"))
+
+
+def resolve_policy(name_or_path: str | Path) -> Path:
+    """The file a policy name or path refers to (see the module docstring)."""
+    text = str(name_or_path)
+    path = Path(text)
+    if path.is_file() or "/" in text or "\\" in text or text.endswith(".npz") or not _NAME.match(text):
+        if not path.is_file():
+            raise ValueError(f"policy file {text!r} does not exist")
+        return path
+    named = POLICY_DIR / f"{text}.npz"
+    if not named.is_file():
+        known = ", ".join(policy_names()) or "none"
+        raise ValueError(f"policy {text!r} is neither a file nor a shipped policy name (shipped: {known})")
+    return named
+
+
+def load_policy(name_or_path: str | Path) -> Policy:
+    """Read and validate a policy file, by path or by shipped name.
+
+    Raises:
+        ValueError: one message naming the file and the problem: missing, truncated or corrupt, not a policy
+            file, unknown format version or algorithm, a task that does not rebuild, a table whose shape does not
+            fit the graph and D, non-finite values, or a checksum that does not match.
+    """
+    path = resolve_policy(name_or_path)
+    where = f"policy file {str(path)!r}"
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            names = set(data.files)
+            if not {"q", "metadata"} <= names:
+                raise ValueError(f"{where} is not a robotherd policy (it holds {sorted(names)}, not q and metadata)")
+            text = str(data["metadata"])
+            q = data["q"]
+    except ValueError as error:
+        if str(error).startswith(where):
+            raise
+        raise ValueError(f"{where} is unreadable, truncated or corrupt ({error})") from None
+    except (OSError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile, KeyError, RuntimeError) as error:
+        raise ValueError(f"{where} is unreadable, truncated or corrupt ({type(error).__name__}: {error})") from None
+    except Exception as error:  # noqa: BLE001 - zlib and friends raise their own types on corrupt data
+        raise ValueError(f"{where} is unreadable, truncated or corrupt ({type(error).__name__}: {error})") from None
+    try:
+        metadata = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{where} has metadata that is not JSON ({error})") from None
+    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
+        raise ValueError(f"{where} is not a robotherd policy (metadata format is not {FORMAT!r})")
+    if metadata.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{where} has format_version {metadata.get('format_version')!r}; this robotherd reads "
+                         f"{FORMAT_VERSION}")
+    algorithm = metadata.get("algorithm")
+    if algorithm not in POLICY_ALGORITHMS:
+        raise ValueError(f"{where} has unknown algorithm {algorithm!r}; known: {', '.join(POLICY_ALGORITHMS)}")
+    try:
+        task = task_from_dict(metadata["task"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise ValueError(f"{where} has a task that does not rebuild ({type(error).__name__}: {error})") from None
+    expected = table_shape(task)
+    if q.dtype != np.float64:
+        raise ValueError(f"{where} has a {q.dtype} table; policies are float64")
+    if q.shape != expected:
+        raise ValueError(f"{where} has a table of shape {q.shape}, but its graph (M={task.n_vertices}, "
+                         f"A={task.graph.n_actions}) and D={task.D} need {expected}")
+    if list(q.shape) != metadata.get("q_shape"):
+        raise ValueError(f"{where} has a table of shape {q.shape}; its metadata says {metadata.get('q_shape')}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError(f"{where} has non-finite values in its table ({int(np.sum(~np.isfinite(q)))} of {q.size})")
+    digest = table_sha256(q)
+    if digest != metadata.get("q_sha256"):
+        raise ValueError(f"{where} fails its checksum: the table's sha256 is {digest[:12]}..., the metadata says "
+                         f"{str(metadata.get('q_sha256'))[:12]}...")
+    training = metadata.get("training")
+    if not isinstance(training, dict):
+        raise ValueError(f"{where} has no training record")
+    if algorithm != "value-iteration":
+        missing = [k for k in _TD_TRAINING_KEYS if k not in training]
+        if missing:
+            raise ValueError(f"{where} lacks training settings {', '.join(missing)}")
+    return Policy(np.ascontiguousarray(q), task, metadata, path)

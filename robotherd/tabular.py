@@ -1,0 +1,648 @@
+"""Tabular SARSA and Q-learning on the count-based herding chain (paper section 2.2, eqs. 8 and 9).
+
+State and table
+    The state is ``S_env = (F_0, ..., F_{M-1}, leader)`` with ``F_v = floor(D n_v / N + 1/2)`` in ``0..D``. The Q table
+    is dense over every such state and the A actions: shape ``(D+1,)*M + (M, A)`` in float64, so
+    ``(D+1)^M * M * A * 8`` bytes: 2.3 MB for the 2x2 grid at D=10, 31 MB at D=20 (21^4 x 4 x 5). Flattened in C
+    order, row ``state_index(F, leader, D, M) = (sum_v F_v (D+1)^(M-1-v)) * M + leader`` holds the A action values;
+    states that the counts cannot reach stay at 0. Tables over 2 GiB are refused.
+
+Updates, with reward ``R = -sum_v (n_v/N - T_v)^2`` observed after the step and ``Q(terminal, .) = 0``::
+
+    SARSA (eq. 8)        Q(S,A) <- Q(S,A) + alpha [R + gamma Q(S',A')        - Q(S,A)]
+    Q-learning (eq. 9)   Q(S,A) <- Q(S,A) + alpha [R + gamma max_a Q(S',a)   - Q(S,A)]
+
+SARSA draws ``A'`` from ``S'`` before it updates ``Q(S,A)`` and then takes ``A'``; Q-learning updates first and then
+draws its next action from the updated table (Sutton and Barto's boxed algorithms). On termination (``MSE < mu``
+or, for an exact target, the counts equal ``N T``) the target is ``R`` alone; an episode cut at ``max_iterations``
+bootstraps as usual.
+
+Episodes and randomness
+    Every episode starts from the task's initial counts with the leader at a vertex drawn uniformly
+    (``rng.integers(M)``). Actions are epsilon-greedy: one uniform ``X = rng.random()`` per choice when epsilon > 0;
+    ``X < epsilon`` picks one of the A actions uniformly, otherwise the greedy action, ties broken uniformly by
+    ``rng.integers(ties)``. The repulsion draws come from the same generator (:mod:`robotherd.swarm`). Epsilon is
+    fixed per episode by the schedule (:meth:`TrainConfig.epsilons`).
+
+    One ``numpy.random.Generator`` (PCG64 from ``seed``) drives everything, and the compiled loop only stops at
+    episode boundaries, so a run split into chunks, or interrupted and resumed from a :class:`TrainState` (which
+    keeps the generator's state), ends with exactly the same table as one uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from robotherd.task import HerdingTask
+
+__all__ = [
+    "ALGORITHMS",
+    "EPSILON_DECAYS",
+    "TrainConfig",
+    "TrainProgress",
+    "TrainResult",
+    "TrainState",
+    "checkpoint_path",
+    "load_checkpoint",
+    "save_checkpoint",
+    "state_index",
+    "table_shape",
+    "train",
+]
+
+ALGORITHMS = ("sarsa", "qlearning")
+EPSILON_DECAYS = ("none", "linear", "exponential")
+MAX_TABLE_BYTES = 2 * 1024**3
+_CHECKPOINT_FORMAT = "robotherd-checkpoint"
+
+
+def _is_int(value) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, np.integer))
+
+
+def _is_number(value) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating)) \
+        and bool(np.isfinite(value))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of one training run; the defaults are the paper's (section 3).
+
+    Attributes:
+        algo: ``"sarsa"`` (eq. 8, on-policy) or ``"qlearning"`` (eq. 9, off-policy).
+        alpha: learning rate in [0, 1] (dimensionless).
+        gamma: discount factor per iteration in [0, 1].
+        epsilon: exploration probability of the first episode, in [0, 1].
+        epsilon_decay: ``"none"`` (epsilon throughout), ``"linear"`` or ``"exponential"`` from ``epsilon`` at the
+            first episode to ``epsilon_min`` at the last one.
+        epsilon_min: exploration probability of the last episode when decaying, in [0, epsilon]; > 0 for
+            ``"exponential"``. Ignored for ``"none"``.
+        episodes: number of episodes (>= 1).
+        max_iterations: iterations (TD steps) per episode at most (>= 1).
+        seed: seed of the run's PCG64 generator (integer >= 0).
+    """
+
+    algo: str = "sarsa"
+    alpha: float = 0.3
+    gamma: float = 0.9
+    epsilon: float = 0.1
+    epsilon_decay: str = "none"
+    epsilon_min: float = 0.01
+    episodes: int = 5000
+    max_iterations: int = 5000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"algo is {self.algo!r}; choose one of {', '.join(ALGORITHMS)}")
+        for name in ("alpha", "gamma", "epsilon"):
+            value = getattr(self, name)
+            if not _is_number(value) or not 0 <= value <= 1:
+                raise ValueError(f"{name} is {value!r}; it must be a number in [0, 1]")
+        if self.epsilon_decay not in EPSILON_DECAYS:
+            raise ValueError(f"epsilon_decay is {self.epsilon_decay!r}; choose one of {', '.join(EPSILON_DECAYS)}")
+        if not _is_number(self.epsilon_min) or not 0 <= self.epsilon_min <= 1:
+            raise ValueError(f"epsilon_min is {self.epsilon_min!r}; it must be a number in [0, 1]")
+        if self.epsilon_decay != "none" and self.epsilon_min > self.epsilon:
+            raise ValueError(f"epsilon_min is {self.epsilon_min!r}; a decay needs it <= epsilon={self.epsilon!r}")
+        if self.epsilon_decay == "exponential" and self.epsilon_min <= 0:
+            raise ValueError("epsilon_min is 0; an exponential decay needs epsilon_min > 0")
+        for name in ("episodes", "max_iterations"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 1:
+                raise ValueError(f"{name} is {value!r}; it must be an integer >= 1")
+        if not _is_int(self.seed) or self.seed < 0:
+            raise ValueError(f"seed is {self.seed!r}; it must be an integer >= 0")
+
+    def epsilons(self) -> np.ndarray:
+        """Epsilon of each episode, shape (episodes,).
+
+        ``linear``: ``eps_e = epsilon + (epsilon_min - epsilon) e / (episodes - 1)``;
+        ``exponential``: ``eps_e = epsilon (epsilon_min / epsilon)^(e / (episodes - 1))``.
+        """
+        e = np.arange(self.episodes, dtype=np.float64)
+        frac = e / max(self.episodes - 1, 1)
+        if self.epsilon_decay == "linear":
+            return self.epsilon + (self.epsilon_min - self.epsilon) * frac
+        if self.epsilon_decay == "exponential" and self.epsilon > 0:
+            return self.epsilon * (self.epsilon_min / self.epsilon) ** frac
+        return np.full(self.episodes, float(self.epsilon))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class TrainState:
+    """Where a training run stands at an episode boundary: enough to continue it exactly.
+
+    Attributes:
+        q: the table, flat ``(n_states, A)`` float64 (see :func:`table_shape` for the full shape).
+        episode: episodes done (the next episode's index).
+        steps: TD steps done.
+        seconds: wall time spent in training so far (s).
+        lengths: ``(episodes,)`` int64, iterations of each finished episode (-1 for the ones not yet run).
+        rng_state: the generator's ``bit_generator.state`` at this boundary.
+    """
+
+    q: np.ndarray
+    episode: int
+    steps: int
+    seconds: float
+    lengths: np.ndarray
+    rng_state: dict
+
+
+@dataclass(frozen=True)
+class TrainProgress:
+    """What a progress callback is told after each chunk of episodes."""
+
+    episode: int
+    episodes: int
+    steps: int
+    seconds: float
+    recent_length: float
+    """Mean iterations of the last (up to) 100 episodes."""
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.steps / self.seconds if self.seconds > 0 else 0.0
+
+
+@dataclass
+class TrainResult:
+    """The outcome of :func:`train`.
+
+    Attributes:
+        q: the table, shape ``(D+1,)*M + (M, A)``.
+        steps: TD steps (Q updates) in total, resumed parts included.
+        episodes: episodes done.
+        seconds: wall time of training in total (s), compilation excluded when cached.
+        lengths: iterations of each episode done.
+        finished: False when stopped early by the progress callback; ``state`` then continues it.
+        state: the final :class:`TrainState`.
+    """
+
+    q: np.ndarray
+    steps: int
+    episodes: int
+    seconds: float
+    lengths: np.ndarray
+    finished: bool
+    state: TrainState = field(repr=False)
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.steps / self.seconds if self.seconds > 0 else 0.0
+
+
+def table_shape(task: HerdingTask) -> tuple[int, ...]:
+    """``(D+1,)*M + (M, A)``, the dense Q table's shape for ``task``."""
+    m = task.n_vertices
+    return (task.D + 1,) * m + (m, task.graph.n_actions)
+
+
+def _check_table_size(task: HerdingTask) -> int:
+    shape = table_shape(task)
+    n_bytes = int(np.prod(shape, dtype=object)) * 8
+    if n_bytes > MAX_TABLE_BYTES:
+        raise ValueError(
+            f"a dense Q table for M={task.n_vertices}, D={task.D} has shape {shape}, {n_bytes / 2**30:.1f} GiB; "
+            f"the limit is {MAX_TABLE_BYTES / 2**30:.0f} GiB: lower D"
+        )
+    return n_bytes
+
+
+def state_index(f, leader: int, D: int, m: int | None = None) -> int:
+    """Row of the flat ``(n_states, A)`` table for discretized fractions ``f`` (length M) and the leader vertex.
+
+    ``(sum_v f_v (D+1)^(M-1-v)) * M + leader``: the C-order flattening of the ``(D+1,)*M + (M,)`` state axes.
+    """
+    f = np.asarray(f, dtype=np.int64)
+    m = f.shape[0] if m is None else m
+    if f.shape != (m,) or np.any(f < 0) or np.any(f > D) or not 0 <= leader < m:
+        raise ValueError(f"state ({f.tolist()}, leader {leader}) is outside 0..{D} per vertex, leader 0..{m - 1}")
+    return int(_f_index_of(f, D)) * m + int(leader)
+
+
+# ---------------------------------------------------------------- compiled kernels
+
+
+@numba.njit(cache=True)
+def _f_index_of(f, D):
+    index = 0
+    for v in range(f.shape[0]):
+        index = index * (D + 1) + f[v]
+    return index
+
+
+@numba.njit(cache=True)
+def _f_index(counts, D, n):
+    """Index of ``F = (2 D n_v + N) // (2 N)`` (round half up, in integers, as HerdingTask.discretize)."""
+    index = 0
+    for v in range(counts.shape[0]):
+        index = index * (D + 1) + (2 * D * counts[v] + n) // (2 * n)
+    return index
+
+
+@numba.njit(cache=True)
+def _sq_error(counts, n, target_fractions):
+    """``sum_v (n_v / N - T_v)^2``, summed in vertex order as ``numpy.mean`` does for a short vector."""
+    total = 0.0
+    for v in range(counts.shape[0]):
+        d = counts[v] / n - target_fractions[v]
+        total += d * d
+    return total
+
+
+@numba.njit(cache=True)
+def _is_terminal(counts, sq_error, exact, target_counts, mu):
+    if exact:
+        for v in range(counts.shape[0]):
+            if counts[v] != target_counts[v]:
+                return False
+        return True
+    return sq_error / counts.shape[0] < mu
+
+
+@numba.njit(cache=True)
+def _uniform_int(k, rng):
+    """``floor(k U)`` for one ``U = rng.random()``: uniform on ``0..k-1`` to within 2^-53 per value, and four
+    times cheaper than ``rng.integers`` in compiled code."""
+    return np.int64(rng.random() * k)
+
+
+@numba.njit(cache=True)
+def _greedy(row, rng):
+    """Index of the largest value of ``row``; ties broken uniformly with one ``rng.integers`` draw."""
+    best = row[0]
+    first = 0
+    ties = 1
+    for a in range(1, row.shape[0]):
+        value = row[a]
+        if value > best:
+            best = value
+            first = a
+            ties = 1
+        elif value == best:
+            ties += 1
+    if ties == 1:
+        return first
+    pick = _uniform_int(ties, rng)
+    for a in range(first, row.shape[0]):
+        if row[a] == best:
+            if pick == 0:
+                return a
+            pick -= 1
+    return first
+
+
+@numba.njit(cache=True)
+def _greedy_first(row):
+    best = row[0]
+    first = 0
+    for a in range(1, row.shape[0]):
+        if row[a] > best:
+            best = row[a]
+            first = a
+    return first
+
+
+@numba.njit(cache=True)
+def choose_action(row, epsilon, rng):
+    """Epsilon-greedy over one table row; returns ``(action, was_random)``."""
+    if epsilon > 0.0 and rng.random() < epsilon:
+        return _uniform_int(row.shape[0], rng), True
+    return _greedy(row, rng), False
+
+
+@numba.njit(cache=True)
+def _td_update(q, s, a, target, alpha):
+    q[s, a] += alpha * (target - q[s, a])
+
+
+_STIRLING_TAIL = np.array([0.0810614667953272, 0.0413406959554092, 0.0276779256849983, 0.02079067210376509,
+                           0.0166446911898211, 0.0138761288230707, 0.0118967099458917, 0.0104112652619720,
+                           0.00925546218271273, 0.00833056343336287])
+
+
+@numba.njit(cache=True)
+def _stirling_tail(k):
+    """``log(k!) - [(k + 1/2) log(k + 1) - (k + 1) + log(2 pi)/2]``: table below 10, series above."""
+    if k <= 9:
+        return _STIRLING_TAIL[np.int64(k)]
+    kp1sq = (k + 1.0) * (k + 1.0)
+    return (1.0 / 12 - (1.0 / 360 - 1.0 / 1260 / kp1sq) / kp1sq) / (k + 1.0)
+
+
+@numba.njit(cache=True)
+def _binomial_btrs(n, p, rng):
+    """Bin(n, p) for ``p <= 1/2`` and ``n p >= 10`` by Hormann's transformed rejection with squeeze (BTRS, 1993):
+    an exact rejection sampler, two uniforms per try, about 1.2 tries, logarithms only outside the squeeze."""
+    q = 1.0 - p
+    spq = np.sqrt(n * p * q)
+    b = 1.15 + 2.53 * spq
+    a = -0.0873 + 0.0248 * b + 0.01 * p
+    c = n * p + 0.5
+    v_r = 0.92 - 4.2 / b
+    r = p / q
+    alpha = (2.83 + 5.1 / b) * spq
+    m = np.floor((n + 1) * p)
+    while True:
+        u = rng.random() - 0.5
+        v = rng.random()
+        us = 0.5 - abs(u)
+        k = np.floor((2.0 * a / us + b) * u + c)
+        if us >= 0.07 and v <= v_r:
+            return np.int64(k)
+        if k < 0 or k > n:
+            continue
+        v = np.log(v * alpha / (a / (us * us) + b))
+        bound = ((m + 0.5) * np.log((m + 1) / (r * (n - m + 1))) + (n + 1) * np.log((n - m + 1) / (n - k + 1))
+                 + (k + 0.5) * np.log(r * (n - k + 1) / (k + 1)) + _stirling_tail(m) + _stirling_tail(n - m)
+                 - _stirling_tail(k) - _stirling_tail(n - k))
+        if v <= bound:
+            return np.int64(k)
+
+
+@numba.njit(cache=True)
+def _binomial_inversion(n, p, log_q, rng):
+    """Bin(n, p) by inversion of the CDF from 0 (one uniform; about ``n p + 1`` steps), ``log_q = log(1 - p)``."""
+    r = p / (1.0 - p)
+    while True:
+        px = np.exp(n * log_q)
+        u = rng.random()
+        x = 0
+        while u > px:
+            u -= px
+            x += 1
+            if x > n:  # rounding left u above the total mass: draw again
+                break
+            px = px * ((n - x + 1) * r) / x
+        if x <= n:
+            return x
+
+
+@numba.njit(cache=True)
+def binomial(n, p, log_q, rng):
+    """An exact Bin(n, p) draw: inversion when ``n min(p, 1-p) < 10``, else BTRS (mirrored for ``p > 1/2``).
+
+    The count core draws with ``rng.binomial``; this sampler has the same distribution (tests compare both with
+    the exact pmf) at about half the cost in compiled code, which is what the training loop needs.
+    """
+    if n == 0 or p <= 0.0:
+        return 0
+    if p >= 1.0:
+        return n
+    if p <= 0.5:
+        if n * p < 10.0:
+            return _binomial_inversion(n, p, log_q, rng)
+        return _binomial_btrs(n, p, rng)
+    if n * (1.0 - p) < 10.0:
+        return n - _binomial_inversion(n, 1.0 - p, np.log(p), rng)
+    return n - _binomial_btrs(n, 1.0 - p, rng)
+
+
+@numba.njit(cache=True)
+def _step_fast(counts, leader, action, move, stay, neighbours, conditional, log_q, rng):
+    """:func:`robotherd.swarm.step_inplace` with :func:`binomial` for the sequential-binomial multinomial."""
+    if action != stay:
+        return move[leader, action]
+    remaining = counts[leader]
+    for k in range(neighbours.shape[1]):
+        u = neighbours[leader, k]
+        if u < 0 or remaining == 0:
+            break
+        moved = binomial(remaining, conditional[leader, k], log_q[leader, k], rng)
+        counts[u] += moved
+        remaining -= moved
+    counts[leader] = remaining
+    return leader
+
+
+@numba.njit(cache=True)
+def _train_chunk(q, sarsa, alpha, gamma, epsilons, first, step_budget, max_iterations, initial, exact,
+                 target_counts, target_fractions, mu, D, move, stay, neighbours, conditional, rng, lengths):
+    """Run episodes ``first, first+1, ...`` until all are done or ``step_budget`` steps were spent (checked
+    between episodes only); returns ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length."""
+    m = initial.shape[0]
+    n = 0
+    for v in range(m):
+        n += initial[v]
+    counts = np.empty(m, dtype=np.int64)
+    log_q = np.log1p(-conditional)
+    steps = 0
+    e = first
+    n_episodes = epsilons.shape[0]
+    while e < n_episodes and steps < step_budget:
+        epsilon = epsilons[e]
+        counts[:] = initial
+        leader = _uniform_int(m, rng)
+        f_index = _f_index(counts, D, n)
+        sq = _sq_error(counts, n, target_fractions)
+        if _is_terminal(counts, sq, exact, target_counts, mu):
+            lengths[e] = 0
+            e += 1
+            continue
+        s = f_index * m + leader
+        a, _ = choose_action(q[s], epsilon, rng)
+        k = 0
+        while True:
+            leader = _step_fast(counts, leader, a, move, stay, neighbours, conditional, log_q, rng)
+            done = False
+            if a == stay:  # only a Stay changes the counts, hence F, the reward and termination
+                f_index = _f_index(counts, D, n)
+                sq = _sq_error(counts, n, target_fractions)
+                done = _is_terminal(counts, sq, exact, target_counts, mu)
+            reward = -sq
+            s2 = f_index * m + leader
+            k += 1
+            if done:
+                _td_update(q, s, a, reward, alpha)
+                break
+            if sarsa:
+                a2, _ = choose_action(q[s2], epsilon, rng)
+                _td_update(q, s, a, reward + gamma * q[s2, a2], alpha)
+                if k >= max_iterations:
+                    break
+            else:
+                row = q[s2]
+                best = row[0]
+                for b in range(1, row.shape[0]):
+                    if row[b] > best:
+                        best = row[b]
+                _td_update(q, s, a, reward + gamma * best, alpha)
+                if k >= max_iterations:
+                    break
+                a2, _ = choose_action(q[s2], epsilon, rng)
+            s = s2
+            a = a2
+        lengths[e] = k
+        steps += k
+        e += 1
+    return e, steps
+
+
+# ---------------------------------------------------------------- training driver
+
+
+def _kernel_args(task: HerdingTask):
+    target_counts = task.target_counts if task.target_counts is not None else np.zeros(task.n_vertices, np.int64)
+    return (task.initial_counts.astype(np.int64), bool(task.exact), target_counts.astype(np.int64),
+            task.target_fractions.astype(np.float64), float(task.mu), int(task.D), task.graph.move,
+            int(task.graph.stay), task.rates.neighbours, task.rates.conditional)
+
+
+def new_state(task: HerdingTask, config: TrainConfig) -> TrainState:
+    """The state before the first episode: a zero table and a fresh generator seeded with ``config.seed``."""
+    _check_table_size(task)
+    shape = table_shape(task)
+    q = np.zeros((int(np.prod(shape[:-1])), shape[-1]))
+    rng = np.random.default_rng(config.seed)
+    return TrainState(q, 0, 0, 0.0, np.full(config.episodes, -1, dtype=np.int64), rng.bit_generator.state)
+
+
+def train(
+    task: HerdingTask,
+    config: TrainConfig = TrainConfig(),
+    progress: Callable[[TrainProgress], bool | None] | None = None,
+    state: TrainState | None = None,
+    chunk_seconds: float = 0.1,
+) -> TrainResult:
+    """Train a Q table for ``task`` with SARSA or Q-learning (see the module docstring for the exact rules).
+
+    Args:
+        task: the herding problem.
+        config: the run's settings.
+        progress: called after each chunk of episodes (about every ``chunk_seconds``) with a
+            :class:`TrainProgress`; a true return value stops the run at that episode boundary
+            (``result.finished`` is then False and ``result.state`` continues it).
+        state: continue from this :class:`TrainState` (from an earlier result or :func:`load_checkpoint`)
+            instead of starting afresh.
+        chunk_seconds: target wall time of one compiled chunk (s); it does not change the result.
+
+    Raises:
+        ValueError: a table too large, or a ``state`` that does not fit the task and config.
+    """
+    if state is None:
+        state = new_state(task, config)
+    shape = table_shape(task)
+    n_rows = int(np.prod(shape[:-1]))
+    if state.q.shape != (n_rows, shape[-1]) or state.lengths.shape != (config.episodes,) \
+            or not 0 <= state.episode <= config.episodes:
+        raise ValueError(
+            f"training state (table {state.q.shape}, episode {state.episode} of {state.lengths.shape[0]}) does "
+            f"not fit this task and config (table {(n_rows, shape[-1])}, {config.episodes} episodes)"
+        )
+    q, lengths = state.q, state.lengths
+    rng = np.random.default_rng()
+    rng.bit_generator.state = state.rng_state
+    epsilons = config.epsilons()
+    args = _kernel_args(task)
+    sarsa = config.algo == "sarsa"
+    episode, steps, seconds = state.episode, state.steps, state.seconds
+    budget = 50_000
+    finished = episode >= config.episodes
+    while not finished:
+        start = time.perf_counter()
+        episode, done = _train_chunk(q, sarsa, float(config.alpha), float(config.gamma), epsilons, episode, budget,
+                                     config.max_iterations, *args, rng, lengths)
+        elapsed = time.perf_counter() - start
+        steps += int(done)
+        seconds += elapsed
+        finished = episode >= config.episodes
+        if done and elapsed > 0:
+            budget = int(min(max(done / elapsed * chunk_seconds, 10_000), 1e9))
+        if progress is not None:
+            recent = lengths[max(0, episode - 100):episode]
+            info = TrainProgress(episode, config.episodes, steps, seconds,
+                                 float(recent.mean()) if recent.size else 0.0)
+            if progress(info) and not finished:
+                break
+    final = TrainState(q, episode, steps, seconds, lengths, rng.bit_generator.state)
+    return TrainResult(q.reshape(shape), steps, episode, seconds, lengths[:episode].copy(), finished, final)
+
+
+# ---------------------------------------------------------------- checkpoints
+
+
+def checkpoint_path(out: str | Path) -> Path:
+    """The checkpoint file next to a policy file: ``x.npz`` -> ``x.checkpoint.npz``."""
+    out = Path(out)
+    stem = out.name[:-4] if out.name.endswith(".npz") else out.name
+    return out.with_name(stem + ".checkpoint.npz")
+
+
+def atomic_savez(path: str | Path, **arrays) -> None:
+    """Write ``arrays`` to ``path`` as a compressed .npz through a temporary file and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.savez_compressed(handle, **arrays)
+            handle.flush()
+            os.fsync(handle.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual permissions
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_checkpoint(path: str | Path, state: TrainState, task: HerdingTask, config: TrainConfig) -> None:
+    """Write ``state`` with the task and config it belongs to (atomically)."""
+    meta = {
+        "format": _CHECKPOINT_FORMAT,
+        "task": task.to_dict(),
+        "config": config.to_dict(),
+        "episode": int(state.episode),
+        "steps": int(state.steps),
+        "seconds": float(state.seconds),
+        "rng_state": state.rng_state,
+    }
+    atomic_savez(path, q=state.q, lengths=state.lengths, metadata=np.array(json.dumps(meta)))
+
+
+def load_checkpoint(path: str | Path, task: HerdingTask, config: TrainConfig) -> TrainState:
+    """Read a checkpoint and check that it was made for the same ``task`` and ``config``.
+
+    Raises:
+        ValueError: a missing or unreadable file, or a task or config that differs (naming the first field).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"checkpoint {str(path)!r} does not exist; nothing to resume")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["metadata"]))
+            q = np.array(data["q"], dtype=np.float64)
+            lengths = np.array(data["lengths"], dtype=np.int64)
+    except Exception as error:  # noqa: BLE001 - any failure to read is one clear message
+        raise ValueError(f"checkpoint {str(path)!r} is unreadable ({type(error).__name__}: {error})") from None
+    if not isinstance(meta, dict) or meta.get("format") != _CHECKPOINT_FORMAT:
+        raise ValueError(f"{str(path)!r} is not a robotherd training checkpoint")
+    for what, saved, now in (("task", meta.get("task"), task.to_dict()), ("config", meta.get("config"),
+                                                                          config.to_dict())):
+        if saved != json.loads(json.dumps(now)):
+            diff = [k for k in now if not isinstance(saved, dict) or saved.get(k) != json.loads(json.dumps(now[k]))]
+            name = diff[0] if diff else "?"
+            was = saved.get(name) if isinstance(saved, dict) else None
+            raise ValueError(
+                f"checkpoint {str(path)!r} was made with {what} {name}={was!r}, not {now.get(name)!r}; "
+                f"resume with the same options"
+            )
+    return TrainState(q, int(meta["episode"]), int(meta["steps"]), float(meta["seconds"]), lengths,
+                      meta["rng_state"])

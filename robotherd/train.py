@@ -1,0 +1,168 @@
+"""Train a herding policy with SARSA or Q-learning and write it as a policy file.
+
+``python -m robotherd.train --algo sarsa --agents 100 --beta 0.1 --D 10 --mu 0.0025 --out policies/x.npz``
+
+A progress line on stderr (episodes, mean length of the last 100 episodes, steps/s) updates twice a second.
+SIGINT (Ctrl-C) or SIGTERM stops at the next episode boundary, writes ``x.checkpoint.npz`` next to ``--out`` and
+exits with status 128 + the signal number (130, 143) and no traceback; the same command with ``--resume``
+continues it and ends with exactly the table an uninterrupted run gives. A finished run removes its checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from robotherd import cli
+from robotherd.graph import grid
+from robotherd.policy import save_policy
+from robotherd.tabular import (ALGORITHMS, EPSILON_DECAYS, TrainConfig, TrainProgress, checkpoint_path,
+                               load_checkpoint, save_checkpoint, train)
+from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
+
+__all__ = ["main"]
+
+PROG = "python -m robotherd.train"
+_DEFAULTS = TrainConfig()
+
+
+def _grid_shape(text: str) -> tuple[int, int]:
+    try:
+        rows, cols = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not ROWSxCOLS, e.g. 2x2") from None
+    return rows, cols
+
+
+def _parser() -> cli.ArgumentParser:
+    p = cli.ArgumentParser(
+        prog=PROG,
+        description="Train a leader's herding policy on the count-based swarm with tabular SARSA (paper eq. 8) or "
+                    "Q-learning (eq. 9), epsilon-greedy, and write it as a policy file.",
+        epilog="Ctrl-C or SIGTERM writes OUT's checkpoint (x.npz -> x.checkpoint.npz) and exits with status 130 or "
+               "143; rerun the same command with --resume to continue it exactly. Bad values exit with status 2.",
+    )
+    p.add_argument("--algo", choices=ALGORITHMS, required=True, help="the TD update rule")
+    p.add_argument("--agents", type=cli.positive_int, default=100, metavar="N", help="number of followers N")
+    p.add_argument("--beta", type=cli.positive_float, default=0.1,
+                   help="repulsion rate per edge (probability per step a follower moves to each neighbour)")
+    p.add_argument("--D", type=cli.positive_int, default=10, help="discretization levels of each fraction")
+    end = p.add_mutually_exclusive_group()
+    end.add_argument("--mu", type=cli.positive_float, default=0.0025, help="an episode ends when MSE < MU")
+    end.add_argument("--exact", action="store_true", help="an episode ends on the exact target counts N*T instead")
+    p.add_argument("--grid", type=_grid_shape, default=(2, 2), metavar="ROWSxCOLS", help="the grid graph")
+    p.add_argument("--initial", type=cli.fraction_list, default=list(PAPER_INITIAL), metavar="F0,F1,...",
+                   help="start fractions per vertex (whole at N)")
+    p.add_argument("--target", type=cli.fraction_list, default=list(PAPER_TARGET), metavar="T0,T1,...",
+                   help="target fractions per vertex")
+    p.add_argument("--episodes", type=cli.positive_int, default=_DEFAULTS.episodes, help="training episodes")
+    p.add_argument("--max-iterations", type=cli.positive_int, default=_DEFAULTS.max_iterations,
+                   help="iterations per episode at most")
+    p.add_argument("--alpha", type=cli.probability, default=_DEFAULTS.alpha, help="learning rate")
+    p.add_argument("--gamma", type=cli.probability, default=_DEFAULTS.gamma, help="discount factor")
+    p.add_argument("--epsilon", type=cli.probability, default=_DEFAULTS.epsilon,
+                   help="exploration probability (of the first episode, when decaying)")
+    p.add_argument("--epsilon-decay", choices=EPSILON_DECAYS, default=_DEFAULTS.epsilon_decay,
+                   help="decay of epsilon over the episodes, to --epsilon-min at the last")
+    p.add_argument("--epsilon-min", type=cli.probability, default=_DEFAULTS.epsilon_min,
+                   help="epsilon of the last episode when decaying")
+    p.add_argument("--seed", type=cli.non_negative_int, default=_DEFAULTS.seed, help="seed of the run's generator")
+    p.add_argument("--out", type=Path, required=True, metavar="PATH", help="policy file to write (.npz)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT's checkpoint")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object {steps, episodes, seconds, steps_per_second, out} last")
+    return p
+
+
+class _Stop:
+    """Turns SIGINT/SIGTERM into a request honoured at the next episode boundary."""
+
+    def __init__(self):
+        self.signal: int | None = None
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.signal = signum
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+class _ProgressLine:
+    def __init__(self, enabled: bool, every: float = 0.5):
+        self.enabled, self.every, self.last, self.shown = enabled, every, 0.0, False
+
+    def __call__(self, p: TrainProgress, force: bool = False) -> None:
+        now = time.monotonic()
+        if not self.enabled or (not force and now - self.last < self.every):
+            return
+        self.last = now
+        width = 24
+        filled = int(width * p.episode / p.episodes)
+        line = (f"\r[{'#' * filled}{'.' * (width - filled)}] episode {p.episode}/{p.episodes}  "
+                f"recent length {p.recent_length:7.1f}  {p.steps_per_second / 1e6:6.2f} M steps/s  "
+                f"{p.seconds:6.1f} s")
+        sys.stderr.write(line)
+        sys.stderr.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    task = HerdingTask(grid(*args.grid), args.beta, args.agents, tuple(args.initial), tuple(args.target), args.D,
+                       args.mu, args.exact)
+    config = TrainConfig(args.algo, args.alpha, args.gamma, args.epsilon, args.epsilon_decay, args.epsilon_min,
+                         args.episodes, args.max_iterations, args.seed)
+    checkpoint = checkpoint_path(args.out)
+    state = load_checkpoint(checkpoint, task, config) if args.resume else None
+    line = _ProgressLine(not args.quiet)
+    with _Stop() as stop:
+        def progress(p: TrainProgress) -> bool:
+            line(p)
+            return stop.signal is not None
+
+        result = train(task, config, progress=progress, state=state)
+        if not result.finished:
+            line(TrainProgress(result.episodes, config.episodes, result.steps, result.seconds, 0.0), force=True)
+            line.close()
+            save_checkpoint(checkpoint, result.state, task, config)
+            name = signal.Signals(stop.signal).name
+            print(f"{PROG}: {name}: stopped after episode {result.episodes}/{config.episodes}; checkpoint "
+                  f"{checkpoint}; rerun with --resume to continue", file=sys.stderr)
+            return 128 + stop.signal
+        line.close()
+        training = config.to_dict() | {
+            "steps": result.steps,
+            "seconds": round(result.seconds, 3),
+            "mean_length_last_100": float(result.lengths[-100:].mean()),
+        }
+        save_policy(args.out, result.q, task, config.algo, training)
+        checkpoint.unlink(missing_ok=True)
+    summary = {"steps": result.steps, "episodes": result.episodes, "seconds": round(result.seconds, 4),
+               "steps_per_second": round(result.steps_per_second, 1), "out": str(args.out)}
+    print(f"{config.algo}: {result.episodes} episodes, {result.steps} steps in {result.seconds:.2f} s "
+          f"({result.steps_per_second / 1e6:.2f} M steps/s); wrote {args.out}")
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli.run(main, PROG))

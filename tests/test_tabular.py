@@ -1,0 +1,156 @@
+"""Tabular SARSA / Q-learning: the update rules, the sampler, determinism, chunking, resume."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from robotherd.graph import grid
+from robotherd.tabular import (TrainConfig, _binomial_inversion, binomial, new_state, state_index, table_shape,
+                               train)
+from robotherd.task import HerdingTask
+
+
+def _tiny_task():
+    # N=2 on a 1x2 grid, exact target [1, 1] from [2, 0]: one Stay at vertex 0 may end the episode.
+    return HerdingTask(grid(1, 2), 0.4, 2, (1.0, 0.0), (0.5, 0.5), D=2, exact=True)
+
+
+def test_one_update_differs_as_the_two_rules_say():
+    task = _tiny_task()
+    shape = table_shape(task)
+    assert shape == (3, 3, 2, 5)
+    results = {}
+    for algo in ("sarsa", "qlearning"):
+        config = TrainConfig(algo=algo, alpha=0.5, gamma=0.9, epsilon=0.0, episodes=1, max_iterations=1, seed=0)
+        state = new_state(task, config)
+        q = state.q.reshape(shape)
+        # Leader at 0 or 1 with all counts at vertex 0: make Left (0) greedy there, and give the next states
+        # rows with a distinct max (7) and a distinct value for action 0 (-3).
+        q[2, 0, :, :] = [-10, -20, -20, -20, -20]
+        q[2, 0, :, 0] = 1.0
+        for f in np.ndindex(3, 3):
+            if f != (2, 0):
+                q[f[0], f[1], :, :] = [-3.0, 7.0, -4.0, -4.0, -4.0]
+        q[2, 0, :, 1:] = [-20.0, -20.0, -20.0, -20.0]
+        results[algo] = (q.copy(), train(task, config, state=state))
+    # Left moves no follower: S' = ((2, 0), leader 0), R = -(0.5^2 + 0.5^2) = -0.5; greedy A' = Left (value 1).
+    r = -0.5
+    for algo, (before, result) in results.items():
+        changed = np.argwhere(result.q != before)
+        assert len(changed) == 1
+        f0, f1, leader, action = changed[0]
+        assert (f0, f1, action) == (2, 0, 0)
+        old = before[2, 0, leader, 0]
+        nxt = before[2, 0, 0, :]  # Left from leader 0 or 1 ends at vertex 0
+        target = r + 0.9 * (nxt[0] if algo == "sarsa" else nxt.max())
+        assert result.q[2, 0, leader, 0] == pytest.approx(old + 0.5 * (target - old))
+    assert results["sarsa"][1].steps == results["qlearning"][1].steps == 1
+
+
+def test_sarsa_bootstraps_from_the_taken_action_qlearning_from_the_max():
+    task = _tiny_task()
+    shape = table_shape(task)
+    out = {}
+    for algo in ("sarsa", "qlearning"):
+        # epsilon=1: every action random; one step from leader's start, then truncation.
+        config = TrainConfig(algo=algo, alpha=1.0, gamma=0.5, epsilon=1.0, episodes=1, max_iterations=1, seed=3)
+        state = new_state(task, config)
+        q = state.q.reshape(shape)
+        q[...] = np.arange(q.size, dtype=float).reshape(shape) % 7 - 3.0
+        before = q.copy()
+        result = train(task, config, state=state)
+        (idx,) = np.argwhere(result.q != before)
+        out[algo] = (tuple(idx), before, result.q)
+    # Same seed: same start, same first action, same transition; only the bootstrap term differs.
+    assert out["sarsa"][0] == out["qlearning"][0]
+    idx = out["sarsa"][0]
+    new_s, new_q = out["sarsa"][2][idx], out["qlearning"][2][idx]
+    assert new_q >= new_s  # alpha=1: Q = R + gamma * (Q(S',A') vs max_a Q(S',a))
+
+
+def test_state_index_is_the_c_order_flattening():
+    table = np.zeros((11, 11, 11, 11, 4, 5))
+    table[3, 1, 4, 2, 3, :] = 1
+    flat = table.reshape(-1, 5)
+    assert np.flatnonzero(flat[:, 0]).tolist() == [state_index([3, 1, 4, 2], 3, 10)]
+    with pytest.raises(ValueError):
+        state_index([11, 0, 0, 0], 0, 10)
+
+
+def test_same_seed_same_table_any_chunking():
+    task = HerdingTask(n_agents=100, D=10)
+    config = TrainConfig(algo="qlearning", episodes=300, seed=7)
+    a = train(task, config)
+    b = train(task, config, chunk_seconds=1e-6)
+    assert np.array_equal(a.q, b.q) and a.steps == b.steps
+    c = train(task, TrainConfig(algo="qlearning", episodes=300, seed=8))
+    assert not np.array_equal(a.q, c.q)
+
+
+def test_stop_and_continue_gives_the_same_table():
+    task = HerdingTask(n_agents=10, exact=True)
+    config = TrainConfig(algo="sarsa", episodes=400, seed=1)
+    whole = train(task, config)
+    calls = []
+    part = train(task, config, progress=lambda p: calls.append(p) or True, chunk_seconds=1e-6)
+    assert not part.finished and part.episodes < 400
+    rest = train(task, config, state=part.state)
+    assert rest.finished and np.array_equal(rest.q, whole.q) and rest.steps == whole.steps
+
+
+def test_epsilon_schedules():
+    lin = TrainConfig(epsilon=0.5, epsilon_decay="linear", epsilon_min=0.0, episodes=11).epsilons()
+    assert lin[0] == 0.5 and lin[-1] == 0.0 and np.allclose(np.diff(lin), -0.05)
+    exp = TrainConfig(epsilon=0.5, epsilon_decay="exponential", epsilon_min=0.005, episodes=3).epsilons()
+    assert np.allclose(exp, [0.5, 0.05, 0.005])
+    assert np.all(TrainConfig().epsilons() == 0.1)
+
+
+@pytest.mark.parametrize("bad", [dict(algo="td"), dict(alpha=1.5), dict(gamma=-0.1), dict(epsilon_decay="cos"),
+                                 dict(episodes=0), dict(max_iterations=1.5), dict(seed=-1),
+                                 dict(epsilon_decay="exponential", epsilon_min=0.0),
+                                 dict(epsilon_decay="linear", epsilon=0.1, epsilon_min=0.2)])
+def test_bad_config(bad):
+    with pytest.raises(ValueError):
+        TrainConfig(**bad)
+
+
+@pytest.mark.parametrize("n,p", [(40, 0.1), (7, 0.111), (400, 0.1), (100000, 0.111), (50, 0.8), (3000, 0.7)])
+def test_fast_binomial_has_the_binomial_distribution(n, p):
+    import numba
+
+    @numba.njit
+    def draw(k, n, p, log_q, rng):
+        out = np.empty(k, np.int64)
+        for i in range(k):
+            out[i] = binomial(n, p, log_q, rng)
+        return out
+
+    rng = np.random.default_rng(11)
+    x = draw(200_000, n, p, np.log1p(-p), rng)
+    assert x.min() >= 0 and x.max() <= n
+    lo, hi = stats.binom.ppf([1e-4, 1 - 1e-4], n, p).astype(int)
+    edges = np.arange(lo, hi + 2)
+    observed, _ = np.histogram(np.clip(x, lo, hi), bins=edges)
+    expected = np.diff(stats.binom.cdf(edges - 1, n, p))
+    expected[0] += stats.binom.cdf(lo - 1, n, p)
+    expected[-1] += stats.binom.sf(hi, n, p)
+    keep = expected * len(x) >= 5
+    chi2 = (((observed - expected * len(x)) ** 2) / (expected * len(x)))[keep].sum()
+    assert stats.chi2.sf(chi2, keep.sum() - 1) > 1e-4
+
+
+def test_inversion_matches_numpy_stream():
+    # For small means the sampler is numpy's inversion: same uniforms, same draws.
+    import numba
+
+    @numba.njit
+    def ours(rng):
+        return _binomial_inversion(30, 0.1, np.log1p(-0.1), rng)
+
+    @numba.njit
+    def theirs(rng):
+        return rng.binomial(30, 0.1)
+
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    assert [ours(a) for _ in range(200)] == [theirs(b) for _ in range(200)]
