@@ -1,0 +1,66 @@
+"""Training speed: the compiled loop at N=100 and N=10^6 versus a plain Python Q-learning loop over the env.
+
+Run: ``.venv/bin/python benchmarks/bench_tabular.py`` (one core; about a minute).
+"""
+
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import robotherd
+from robotherd.tabular import TrainConfig, train
+from robotherd.task import HerdingTask
+
+
+def compiled_rate(n_agents: int, algo: str, episodes: int = 100_000) -> float:
+    task = HerdingTask(n_agents=n_agents, D=10, mu=0.0025)
+    train(task, TrainConfig(algo=algo, episodes=10))  # load the cached compiled code
+    result = train(task, TrainConfig(algo=algo, episodes=episodes))
+    return result.steps_per_second
+
+
+def python_rate(seconds: float = 5.0) -> float:
+    """Q-learning as a user would write it: a dict of Q rows over the env's observations."""
+    env = gym.make(robotherd.ENV_ID, n_agents=100, D=10, mu=0.0025)
+    rng = np.random.default_rng(0)
+    q: dict[tuple, np.ndarray] = {}
+    steps, start = 0, time.perf_counter()
+    obs, _ = env.reset(seed=0)
+    while time.perf_counter() - start < seconds:
+        s = tuple(obs)
+        row = q.setdefault(s, np.zeros(5))
+        a = int(rng.integers(5)) if rng.random() < 0.1 else int(np.argmax(row))
+        obs, r, terminated, truncated, _ = env.step(a)
+        nxt = q.setdefault(tuple(obs), np.zeros(5))
+        row[a] += 0.3 * (r + (0 if terminated else 0.9 * nxt.max()) - row[a])
+        steps += 1
+        if terminated or truncated:
+            obs, _ = env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def paper_run_wall() -> float:
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "robotherd.train", "--algo", "sarsa", "--agents", "100", "--D", "20",
+                    "--out", "/tmp/robotherd-bench-policy.npz", "--quiet"], check=True)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    rates = {}
+    for n in (100, 10**6):
+        for algo in ("sarsa", "qlearning"):
+            rates[(n, algo)] = compiled_rate(n, algo)
+            print(f"compiled {algo:9s} N={n:>7}: {rates[(n, algo)] / 1e6:6.2f} M TD steps/s", flush=True)
+    plain = python_rate()
+    print(f"plain Python Q-learning over gym env (N=100): {plain / 1e3:.1f} k steps/s")
+    print(f"ratio compiled/plain (qlearning, N=100): {rates[(100, 'qlearning')] / plain:.0f}x")
+    print(f"N=10^6 / N=100 (qlearning): {rates[(10**6, 'qlearning')] / rates[(100, 'qlearning')]:.2f}")
+    print(f"paper run (5000 episodes, N=100, D=20, CLI incl. start-up): {paper_run_wall():.2f} s wall")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""Evaluation: the shipped policies meet their targets, a short training reaches the exact target, the CLI."""
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from robotherd.evaluate import evaluate
+from robotherd.policy import Policy, load_policy
+from robotherd.tabular import TrainConfig, train
+from robotherd.task import HerdingTask
+
+
+@pytest.mark.parametrize("name", ["sarsa", "qlearning"])
+def test_shipped_ten_robot_policies_meet_their_target(name):
+    policy = load_policy(name)
+    task = policy.task
+    assert (task.n_agents, task.D, task.exact, task.beta) == (10, 10, True, 0.1)
+    assert task.initial_counts.tolist() == [4, 1, 1, 4] and task.target_counts.tolist() == [1, 4, 4, 1]
+    start = time.perf_counter()
+    result = evaluate(policy, runs=1000, max_iterations=1000, seed=0)
+    assert result.success_rate == 1.0
+    assert result.mean <= 32
+    assert time.perf_counter() - start < 5  # compiled (well under a second once cached)
+
+
+@pytest.mark.parametrize("name", ["sarsa-n100-d10", "sarsa-n100-d20", "qlearning-n100-d10", "qlearning-n100-d20"])
+def test_shipped_paper_policies_load_and_evaluate(name):
+    policy = load_policy(name)
+    assert (policy.task.n_agents, policy.task.mu, policy.task.beta) == (100, 0.0025, 0.1)
+    result = evaluate(policy, runs=200)
+    assert 0 < result.success_rate <= 1 and result.runs == 200
+
+
+def test_short_training_reaches_the_exact_target():
+    task = HerdingTask(n_agents=10, D=10, exact=True)
+    start = time.perf_counter()
+    config = TrainConfig(algo="qlearning", alpha=0.1, gamma=0.99, epsilon=0.3, epsilon_decay="linear",
+                         epsilon_min=0.0, episodes=50_000, seed=0)
+    result = train(task, config)
+    ev = evaluate(Policy(result.q, task), runs=300, seed=1)
+    assert time.perf_counter() - start < 30
+    assert ev.success_rate >= 0.95 and np.median(ev.iterations) < 60
+
+
+def test_deterministic_and_figures_consistent():
+    policy = load_policy("qlearning")
+    a, b = evaluate(policy, runs=300, seed=4), evaluate(policy, runs=300, seed=4)
+    assert np.array_equal(a.iterations, b.iterations)
+    assert a.mean == pytest.approx(a.iterations.mean()) and a.p90 == np.percentile(a.iterations, 90)
+    assert a.success_rate == a.terminated.mean()
+
+
+def test_task_must_match_the_table():
+    policy = load_policy("qlearning")
+    with pytest.raises(ValueError, match="D=20"):
+        evaluate(policy, HerdingTask(n_agents=10, D=20, exact=True))
+    bigger = evaluate(policy, HerdingTask(n_agents=20, D=10, exact=True), runs=50)
+    assert bigger.runs == 50
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "robotherd.evaluate", *args], capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_cli_json_and_errors():
+    done = _cli("--policy", "qlearning", "--runs", "200", "--json")
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert set(out) == {"mean", "std", "median", "p90", "success_rate", "runs"} and out["runs"] == 200
+    for bad, word in ((["--policy", "qlearning", "--runs", "0"], "'0'"), (["--policy", "nope"], "nope"),
+                      (["--policy", "qlearning", "--epsilon", "2"], "'2'"),
+                      (["--policy", "qlearning", "--D", "7"], "D=7")):
+        done = _cli(*bad)
+        assert done.returncode == 2 and "Traceback" not in done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1 and word in done.stderr
+    assert "--max-iterations" in _cli("--help").stdout

@@ -1,0 +1,160 @@
+"""Policy files: round trip, name resolution, every validation error, act()."""
+
+import json
+
+import numpy as np
+import pytest
+
+from robotherd.policy import POLICY_DIR, Policy, load_policy, save_policy, table_sha256
+from robotherd.tabular import table_shape
+from robotherd.task import HerdingTask
+
+TRAINING = dict(alpha=0.3, gamma=0.9, epsilon=0.1, epsilon_decay="none", episodes=1, max_iterations=1, steps=0,
+                seed=0)
+
+
+@pytest.fixture
+def task():
+    return HerdingTask(n_agents=10, D=4, exact=True)
+
+
+@pytest.fixture
+def saved(tmp_path, task):
+    q = np.random.default_rng(0).normal(size=table_shape(task))
+    path = save_policy(tmp_path / "p.npz", q, task, "sarsa", TRAINING)
+    return path, q
+
+
+def _rewrite(path, q=None, **meta_changes):
+    with np.load(path) as data:
+        meta = json.loads(str(data["metadata"]))
+        table = data["q"] if q is None else q
+    meta.update(meta_changes)
+    np.savez(path, q=table, metadata=np.array(json.dumps(meta)))
+
+
+def test_round_trip(saved, task):
+    path, q = saved
+    policy = load_policy(path)
+    assert np.array_equal(policy.q, q) and policy.algorithm == "sarsa"
+    assert policy.task.to_dict() == task.to_dict()
+    meta = policy.metadata
+    for key in ("created", "robotherd_version", "q_sha256", "training", "task"):
+        assert key in meta
+    assert meta["training"]["alpha"] == 0.3
+
+
+def test_value_iteration_is_accepted(tmp_path):
+    task = HerdingTask(n_agents=10, D=10, exact=True)
+    path = save_policy(tmp_path / "vi.npz", -np.ones(table_shape(task)), task, "value-iteration", {"sweeps": 3})
+    assert load_policy(path).algorithm == "value-iteration"
+
+
+def test_names_resolve_to_the_shipped_folder():
+    assert (POLICY_DIR / "sarsa.npz").is_file()
+    assert load_policy("qlearning").path == POLICY_DIR / "qlearning.npz"
+    with pytest.raises(ValueError, match="neither a file nor a shipped policy"):
+        load_policy("no-such-policy")
+    with pytest.raises(ValueError, match="does not exist"):
+        load_policy("missing/dir/x.npz")
+
+
+def test_truncated_file(saved):
+    path, _ = saved
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="truncated or corrupt"):
+        load_policy(path)
+
+
+def test_changed_byte(saved):
+    path, _ = saved
+    data = bytearray(path.read_bytes())
+    data[len(data) // 3] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="policy file"):
+        load_policy(path)
+
+
+def test_wrong_checksum(saved):
+    path, q = saved
+    changed = q.copy()
+    changed.flat[17] += 1e-9
+    _rewrite(path, changed)
+    with pytest.raises(ValueError, match="checksum"):
+        load_policy(path)
+
+
+def test_table_for_another_d(saved, tmp_path):
+    path, _ = saved
+    other = HerdingTask(n_agents=10, D=5, exact=True)
+    q = np.zeros(table_shape(other))
+    _rewrite(path, q, q_sha256=table_sha256(q), q_shape=list(q.shape))
+    with pytest.raises(ValueError, match="D=4 need"):
+        load_policy(path)
+
+
+def test_non_finite(saved):
+    path, q = saved
+    bad = q.copy()
+    bad.flat[3] = np.nan
+    _rewrite(path, bad, q_sha256=table_sha256(bad))
+    with pytest.raises(ValueError, match="non-finite"):
+        load_policy(path)
+
+
+def test_unknown_algorithm_and_not_a_policy(saved, tmp_path):
+    path, _ = saved
+    _rewrite(path, algorithm="ppo")
+    with pytest.raises(ValueError, match="unknown algorithm 'ppo'"):
+        load_policy(path)
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a robotherd policy"):
+        load_policy(other)
+    junk = tmp_path / "junk.npz"
+    junk.write_text("hello")
+    with pytest.raises(ValueError, match="truncated or corrupt"):
+        load_policy(junk)
+
+
+def test_save_refuses_bad_tables(tmp_path, task):
+    with pytest.raises(ValueError, match="non-finite"):
+        save_policy(tmp_path / "x.npz", np.full(table_shape(task), np.inf), task, "sarsa", TRAINING)
+    with pytest.raises(ValueError, match="shape"):
+        save_policy(tmp_path / "x.npz", np.zeros((3, 3)), task, "sarsa", TRAINING)
+    with pytest.raises(ValueError, match="algorithm"):
+        save_policy(tmp_path / "x.npz", np.zeros(table_shape(task)), task, "dqn", TRAINING)
+    assert not list(tmp_path.iterdir())
+
+
+def test_write_is_atomic(saved, task, monkeypatch):
+    path, q = saved
+    before = path.read_bytes()
+
+    def boom(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr("numpy.savez_compressed", boom)
+    with pytest.raises(OSError):
+        save_policy(path, q * 2, task, "sarsa", TRAINING)
+    assert path.read_bytes() == before and [p.name for p in path.parent.iterdir()] == ["p.npz"]
+
+
+def test_act(task):
+    q = np.zeros(table_shape(task))
+    f = (2 * task.D * np.array([4, 1, 1, 4]) + 10) // 20
+    q[tuple(f) + (2,)] = [0, 0, 1, 1, 0]
+    policy = Policy(q, task)
+    assert policy.act([4, 1, 1, 4], 2) == (2, False)
+    # Any N: 40 robots with the same fractions see the same state.
+    assert policy.act([16, 4, 4, 16], 2) == (2, False)
+    rng = np.random.default_rng(0)
+    picks = {policy.act([4, 1, 1, 4], 2, rng)[0] for _ in range(50)}
+    assert picks == {2, 3}
+    actions = [policy.act([4, 1, 1, 4], 2, rng, epsilon=1.0) for _ in range(50)]
+    assert all(r for _, r in actions) and len({a for a, _ in actions}) == 5
+    with pytest.raises(ValueError):
+        policy.act([4, 1, 1, 4], 2, epsilon=0.5)
+    with pytest.raises(ValueError):
+        policy.act([4, 1, 1], 2)

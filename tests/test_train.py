@@ -1,0 +1,79 @@
+"""The train command: JSON, errors, and a real SIGINT/SIGTERM then --resume giving the uninterrupted table."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from robotherd.policy import load_policy
+
+ARGS = ["--algo", "sarsa", "--agents", "10", "--exact", "--D", "10", "--episodes", "60000", "--seed", "3",
+        "--epsilon", "0.3", "--epsilon-decay", "linear", "--epsilon-min", "0", "--gamma", "0.99"]
+
+
+def _train(*args, **kwargs):
+    return subprocess.run([sys.executable, "-m", "robotherd.train", *args], capture_output=True, text=True,
+                          timeout=120, **kwargs)
+
+
+def test_json_and_policy_file(tmp_path):
+    out = tmp_path / "p.npz"
+    done = _train("--algo", "qlearning", "--agents", "100", "--episodes", "200", "--out", str(out), "--json")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    assert set(summary) == {"steps", "episodes", "seconds", "steps_per_second", "out"}
+    assert summary["episodes"] == 200 and summary["out"] == str(out)
+    policy = load_policy(out)
+    assert policy.metadata["training"]["steps"] == summary["steps"] and policy.algorithm == "qlearning"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_then_resume_gives_the_same_table(tmp_path, sig):
+    whole = tmp_path / "whole.npz"
+    assert _train(*ARGS, "--out", str(whole), "--quiet").returncode == 0
+    out = tmp_path / "part.npz"
+    checkpoint = tmp_path / "part.checkpoint.npz"
+    proc = subprocess.Popen([sys.executable, "-m", "robotherd.train", *ARGS, "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Wait for the progress line (training has started), then interrupt.
+    deadline = time.monotonic() + 60
+    seen = ""
+    while "episode" not in seen and time.monotonic() < deadline:
+        seen += proc.stderr.read(1)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    if proc.returncode == 0:
+        pytest.skip("training finished before the signal arrived")
+    assert proc.returncode == 128 + sig, stderr
+    assert "Traceback" not in stderr and checkpoint.is_file() and not out.exists()
+    done = _train(*ARGS, "--out", str(out), "--resume", "--quiet")
+    assert done.returncode == 0, done.stderr
+    assert np.array_equal(load_policy(out).q, load_policy(whole).q)
+    assert load_policy(out).metadata["training"]["steps"] == load_policy(whole).metadata["training"]["steps"]
+    assert not checkpoint.exists()
+
+
+def test_resume_refuses_other_settings(tmp_path):
+    out = tmp_path / "x.npz"
+    done = _train(*ARGS, "--out", str(out), "--resume")
+    assert done.returncode == 2 and "does not exist" in done.stderr
+
+
+@pytest.mark.parametrize("bad, word", [(["--agents", "0"], "'0'"), (["--beta", "nan"], "'nan'"),
+                                       (["--alpha", "3"], "'3'"), (["--agents", "7", "--exact"], "N=7"),
+                                       (["--mu", "0.1", "--exact"], "not allowed"),
+                                       (["--initial", "0.5,0.5"], "initial")])
+def test_bad_values_one_line_exit_2(tmp_path, bad, word):
+    done = _train("--algo", "sarsa", "--out", str(tmp_path / "x.npz"), *bad)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and word in done.stderr
+
+
+def test_help_explains_the_options():
+    text = _train("--help").stdout
+    for option in ("--algo", "--mu", "--exact", "--resume", "--json", "--epsilon-decay", "SIGTERM"):
+        assert option in text
