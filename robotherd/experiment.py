@@ -164,6 +164,7 @@ def main(argv=None) -> int:
         "sim_time": result.sim_time,
         "wall_time": round(wall, 3),
         "video": str(video) if video is not None else None,
+        "video_frames": recorder.frames if recorder is not None else 0,
         "history": [r.to_dict() for r in result.history],
     }
     print(f"{'target reached' if result.reached else 'target NOT reached'} after {result.iterations} iterations: "

@@ -9,8 +9,8 @@ random one) and the target (red) and current (blue) fraction of robots per cell,
 GL: MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when it is first imported. :func:`choose_gl_backend` must run
 before that: it keeps a backend the user set, else tries EGL and then OSMesa, each in a short child process (a
 backend that fails to start cannot be swapped inside one process), and raises :class:`RenderError` with the
-install hint when neither starts. Shadows, reflections and multisampling are switched off in the model the
-renderer reads (software GL renders them slowly; they do not affect physics).
+install hint when neither starts. Shadows, reflections, the skybox and multisampling are switched off in the
+renderer's scene and context (software GL renders them slowly); the model itself is left as it is.
 
 The MP4 is written to a hidden temporary file beside the destination and renamed over it only when complete.
 """
@@ -77,7 +77,7 @@ class VideoRecorder:
     :meth:`abort` to drop it.
 
     Args:
-        testbed: the testbed being filmed (its model is used read-only apart from visual quality settings).
+        testbed: the testbed being filmed (read only).
         path: the destination MP4.
         target: target fraction per cell.
         count: ``count(poses) -> counts``: robots per cell from poses (the supervisor's rule).
@@ -98,11 +98,14 @@ class VideoRecorder:
         self.width, self.height = size
         self.arena_width = min(self.width, 2 * int(round(_ARENA_ASPECT * self.height / 2)))
         model = testbed.model
-        model.vis.quality.shadowsize = 0
-        model.vis.quality.offsamples = 0
-        model.light_castshadow[:] = 0
-        model.mat_reflectance[:] = 0
-        self._renderer = mujoco.Renderer(model, self.height, self.arena_width)
+        samples, model.vis.quality.offsamples = model.vis.quality.offsamples, 0  # read once, by the GL context
+        try:
+            self._renderer = mujoco.Renderer(model, self.height, self.arena_width)
+        finally:
+            model.vis.quality.offsamples = samples
+        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
+                     mujoco.mjtRndFlag.mjRND_SKYBOX):
+            self._renderer.scene.flags[flag] = 0
         self._camera = self._top_view(mujoco, model, testbed.data)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         handle, temp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".partial.mp4", dir=self.path.parent)

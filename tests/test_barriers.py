@@ -19,14 +19,15 @@ def random_state(rng, n=10):
 
 
 @pytest.mark.filterwarnings("ignore:The default value of raise_error:PendingDeprecationWarning")
-def test_osqp_matches_the_qpsolvers_reference_on_100_random_states():
+def test_osqp_matches_the_qpsolvers_clarabel_reference_on_100_random_states():
     rng = np.random.default_rng(0)
     barrier = BarrierCertificate(10)
     for _ in range(100):
         poses, u = random_state(rng)
         wheels = barrier.filter(poses, u)
-        reference = barrier.problem(poses, u).solve("osqp", eps_abs=1e-10, eps_rel=1e-10, max_iter=200000,
-                                                    polishing=False)
+        # An interior-point solver, independent of OSQP, at tolerances well below the 1e-4 compared.
+        reference = barrier.problem(poses, u).solve("clarabel", tol_gap_abs=1e-12, tol_gap_rel=1e-12,
+                                                    tol_feas=1e-12)
         np.testing.assert_allclose(wheels, reference, atol=1e-4, rtol=0)
     assert barrier.failures == 0
 

@@ -1,0 +1,117 @@
+"""The experiment command end to end: exit codes, JSON, video, bad input."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import imageio.v2 as imageio
+import numpy as np
+import pytest
+
+from robotherd.graph import grid
+from robotherd.policy import load_policy, save_policy
+from robotherd.task import HerdingTask
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def experiment(*args, cwd=ROOT):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.run([sys.executable, "-m", "robotherd.experiment", *args], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=300)
+
+
+def test_sarsa_reaches_the_target_without_video():
+    run = experiment("--policy", "sarsa", "--no-video", "--json")
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout.splitlines()[-1])
+    assert summary["reached"] and summary["final_counts"] == [1, 4, 4, 1]
+    assert summary["collisions"] == 0 and summary["boundary_violations"] == 0
+    assert len(summary["final_poses"]) == 10 and len(summary["history"]) == summary["iterations"]
+    assert "target reached" in run.stdout and "check: 0 collisions, 0 boundary violations" in run.stdout
+    assert sum(line.startswith("k=") for line in run.stdout.splitlines()) == summary["iterations"]
+
+
+def test_iteration_cap_exits_1():
+    run = experiment("--policy", "sarsa", "--no-video", "--max-iterations", "1", "--json")
+    assert run.returncode == 1, run.stderr
+    assert json.loads(run.stdout.splitlines()[-1])["reached"] is False
+
+
+def _frames(path):
+    reader = imageio.get_reader(path)
+    frames = np.array([frame for frame in reader])
+    reader.close()
+    return frames
+
+
+def test_short_video_and_rendering_does_not_change_the_run(tmp_path):
+    video = tmp_path / "short.mp4"
+    args = ("--policy", "sarsa", "--max-iterations", "3", "--seed", "1", "--json")
+    filmed = experiment(*args, "--video", str(video), "--size", "320x180", "--speed", "8")
+    plain = experiment(*args, "--no-video")
+    assert filmed.returncode in (0, 1), filmed.stderr
+    with_video, without = (json.loads(r.stdout.splitlines()[-1]) for r in (filmed, plain))
+    assert with_video["history"] == without["history"]
+    frames = _frames(video)
+    expected = math.floor(with_video["sim_time"] * 30 / 8 + 1e-9) + 1 + 30  # one per 8/30 s, then 1 s of hold
+    assert frames.shape[1:] == (180, 320, 3)
+    assert abs(len(frames) - expected) <= 1 and len(frames) == with_video["video_frames"]
+    assert np.abs(frames[0].astype(int) - frames[len(frames) // 2]).mean() > 0.5  # it moves
+    arena = frames[:, :, :258].astype(int)
+    red = (arena[..., 0] > 170) & (arena[..., 1] < 90) & (arena[..., 2] < 90)
+    blue = (arena[..., 2] > 170) & (arena[..., 0] < 110) & (arena[..., 1] < 150)
+    assert red.any(axis=(1, 2)).any() or blue.any(axis=(1, 2)).any()
+    stays = [r for r in with_video["history"] if r["action"] == "Stay"]
+    if stays:
+        assert red.any()
+    if len(stays) < len(with_video["history"]):
+        assert blue.any()
+    assert not list(tmp_path.glob(".*partial*"))
+
+
+@pytest.fixture()
+def other_graph_policy(tmp_path):
+    task = HerdingTask(grid(1, 4), n_agents=10, exact=True)
+    q = np.zeros_like(load_policy("sarsa").q)
+    return save_policy(tmp_path / "line.npz", q, task, "sarsa",
+                       training=dict(alpha=0.3, gamma=0.9, epsilon=0.1, epsilon_decay="none", epsilon_min=0.01,
+                                     episodes=1, max_iterations=1, steps=0, seed=0))
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--policy", "nosuch"), "nosuch"),
+        (("--policy", "sarsa", "--initial", "4,1,1"), "--initial 4,1,1"),
+        (("--policy", "sarsa", "--initial", "4,x,1,4"), "not a comma-separated list"),
+        (("--policy", "sarsa", "--initial", "3,1,1,2"), "N=7"),
+        (("--policy", "sarsa", "--beta", "0.6"), "beta out of vertex 0 sums to 1.2"),
+        (("--policy", "sarsa", "--beta", "-1"), "beta for edge"),
+        (("--policy", "sarsa", "--size", "100x100"), "no room for the panel"),
+        (("--policy", "sarsa", "--epsilon", "2"), "must be a number in"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line_and_no_file(tmp_path, args, message):
+    video = tmp_path / "out.mp4"
+    run = experiment(*args, "--video", str(video), cwd=tmp_path)
+    assert run.returncode == 2
+    assert run.stderr.count("\n") == 1 and message in run.stderr, run.stderr
+    assert "Traceback" not in run.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_policy_for_another_graph_exits_2(other_graph_policy, tmp_path):
+    run = experiment("--policy", str(other_graph_policy), "--no-video", cwd=tmp_path)
+    assert run.returncode == 2 and "2x2 grid" in run.stderr and run.stderr.count("\n") == 1
+
+
+def test_help():
+    run = experiment("--help")
+    assert run.returncode == 0
+    for option in ("--policy", "--seed", "--beta", "--epsilon", "--max-iterations", "--initial", "--video",
+                   "--no-video", "--json", "--speed", "--size"):
+        assert option in run.stdout
