@@ -50,19 +50,22 @@ solve time and the dropped mass (``--help`` for the options).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.stats import binom
 
+from robotherd import cli
 from robotherd.graph import EdgeRates, Graph, grid
+from robotherd.policy import save_policy
+from robotherd.train import _grid_shape
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
 __all__ = [
@@ -71,16 +74,22 @@ __all__ = [
     "StayTransitions",
     "leader_distances",
     "main",
+    "policy_table",
+    "save_solution",
     "solve",
     "stay_transitions",
     "terminal_mask",
 ]
+
+PROG = "python -m robotherd.optimal"
 
 DEFAULT_TOL = 1e-9
 """Certified bound on ``V* - V`` at which value iteration stops (iterations)."""
 DEFAULT_THRESHOLD = 1e-15
 """Binomial terms below this probability are dropped from the Stay factors."""
 DEFAULT_MAX_SWEEPS = 1_000_000
+MAX_POLICY_BYTES = 500 * 10**6
+"""Largest dense policy table :func:`policy_table` builds (bytes)."""
 _STEADY = 10
 
 
@@ -383,3 +392,144 @@ def solve(
         raise RuntimeError(f"value iteration did not reach tol={tol:g} in {max_sweeps} sweeps (gap {gap:.3g})")
     return OptimalSolution(task, space, values, stay, terminal, sweep, gap,
                            time.perf_counter() - start, transitions.max_dropped, transitions.nnz)
+
+
+def policy_table(solution: OptimalSolution) -> tuple[np.ndarray, HerdingTask]:
+    """The optimal policy as a dense Q table for :mod:`robotherd.policy`, and the task it is indexed by.
+
+    The task is ``solution.task`` with ``D = N``, so ``F_v = floor(N n_v / N + 1/2) = n_v``: the table's state
+    axes are the counts themselves. ``Q(n, l, a) = -`` (expected iterations to go after ``a``, see
+    :meth:`OptimalSolution.costs`), so the greedy action is optimal; rows of ``F`` that are no composition of N
+    (never met at N followers) and terminal states hold 0.
+
+    Raises:
+        ValueError: the table, ``(N+1)^M * M * A`` float64, would exceed :data:`MAX_POLICY_BYTES`.
+    """
+    task = solution.task
+    _check_table_size(task)
+    n, m, a = task.n_agents, task.n_vertices, task.graph.n_actions
+    table_task = HerdingTask(task.graph, task.beta, n, task.initial, task.target, n, task.mu, task.exact)
+    q = np.zeros(((n + 1) ** m, m, a))
+    rows = solution.space.counts @ ((n + 1) ** np.arange(m - 1, -1, -1))
+    q[rows] = -solution.costs()
+    return q.reshape((n + 1,) * m + (m, a)), table_task
+
+
+def _check_table_size(task: HerdingTask) -> None:
+    n, m, a = task.n_agents, task.n_vertices, task.graph.n_actions
+    n_bytes = (n + 1) ** m * m * a * 8
+    if n_bytes > MAX_POLICY_BYTES:
+        raise ValueError(
+            f"a dense policy table for N={n} on {m} vertices is (N+1)^{m} x {m} x {a} float64, "
+            f"{n_bytes / 1e6:.0f} MB, over the {MAX_POLICY_BYTES / 1e6:.0f} MB limit: lower N or leave out --out")
+
+
+def save_solution(solution: OptimalSolution, path: str | Path) -> Path:
+    """Write the optimal policy (:func:`policy_table`) as a ``value-iteration`` policy file; returns its path."""
+    q, task = policy_table(solution)
+    training = {
+        "method": "value iteration, certified gap",
+        "tol": DEFAULT_TOL if solution.gap <= DEFAULT_TOL else solution.gap,
+        "gap": solution.gap,
+        "sweeps": solution.sweeps,
+        "seconds": round(solution.seconds, 3),
+        "max_dropped": solution.max_dropped,
+        "states": solution.n_states,
+    }
+    evaluation = {"expected_iterations": solution.expected_iterations, "per_start": solution.per_start.tolist()}
+    return save_policy(path, q, task, "value-iteration", training, evaluation,
+                       notes="Q = minus the exact expected iterations to go (robotherd.optimal); D = N")
+
+
+def _parser() -> cli.ArgumentParser:
+    p = cli.ArgumentParser(
+        prog=PROG,
+        description="Compute the optimal leader exactly by value iteration over all count states (compositions "
+                    "of N over the vertices) and leader vertices, and print its expected iterations to the "
+                    "terminal set from the initial counts: averaged over a uniformly random leader start and per "
+                    "start vertex.",
+        epilog="The solve stops at a certified bound on the error (gap). Bad values exit with status 2.",
+    )
+    p.add_argument("--agents", type=cli.positive_int, required=True, metavar="N", help="number of followers N")
+    p.add_argument("--beta", type=cli.positive_float, required=True,
+                   help="repulsion rate per edge (probability per step a follower moves to each neighbour)")
+    end = p.add_mutually_exclusive_group(required=True)
+    end.add_argument("--exact", action="store_true", help="the terminal set is the exact target counts N*T")
+    end.add_argument("--mu", type=cli.positive_float, help="the terminal set is MSE < MU")
+    p.add_argument("--grid", type=_grid_shape, default=(2, 2), metavar="ROWSxCOLS", help="the grid graph")
+    p.add_argument("--initial", type=cli.fraction_list, default=list(PAPER_INITIAL), metavar="F0,F1,...",
+                   help="initial fractions (whole at N)")
+    p.add_argument("--target", type=cli.fraction_list, default=list(PAPER_TARGET), metavar="T0,T1,...",
+                   help="target fractions")
+    p.add_argument("--tol", type=cli.positive_float, default=DEFAULT_TOL,
+                   help="stop when the certified error bound is at most TOL iterations")
+    p.add_argument("--out", type=Path, metavar="PATH",
+                   help="also write the optimal policy as a policy file (D = N; refused over 500 MB)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object {expected_iterations, per_start, states, count_states, sweeps, gap, "
+                        "seconds, max_dropped, out} last")
+    return p
+
+
+class _ProgressLine:
+    """``sweep K  gap G  T s`` on stderr, rewritten at most twice a second, from the first second on."""
+
+    def __init__(self, enabled: bool):
+        self.enabled, self.start, self.last, self.shown = enabled, time.monotonic(), 0.0, False
+
+    def __call__(self, sweep: int, gap: float) -> None:
+        now = time.monotonic()
+        if not self.enabled or now - self.start < 1 or now - self.last < 0.5:
+            return
+        self.last, self.shown = now, True
+        sys.stderr.write(f"\rvalue iteration: sweep {sweep}  gap {gap:9.3g}  {now - self.start:6.1f} s ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    task = HerdingTask(grid(*args.grid), args.beta, args.agents, tuple(args.initial), tuple(args.target),
+                       mu=args.mu if args.mu is not None else 0.0025, exact=args.exact)
+    if args.out is not None:
+        _check_table_size(task)  # before the solve, not after it
+    line = _ProgressLine(not args.quiet)
+    try:
+        solution = solve(task, tol=args.tol, progress=line)
+    finally:
+        line.close()
+    out = str(save_solution(solution, args.out)) if args.out is not None else None
+    end = (f"exact target {task.target_counts.tolist()}" if task.exact else f"MSE < {task.mu:g}")
+    rows, cols = args.grid
+    print(f"optimal leader: {rows}x{cols} grid, N={task.n_agents}, beta={args.beta:g}, {end}, "
+          f"from {task.initial_counts.tolist()}")
+    print(f"{solution.space.size} count states x {task.n_vertices} leader vertices = {solution.n_states} states; "
+          f"{solution.sweeps} sweeps in {solution.seconds:.2f} s; gap {solution.gap:.2g}; "
+          f"dropped mass per row <= {solution.max_dropped:.2g}")
+    print(f"expected iterations, uniformly random leader start: {solution.expected_iterations:.6f}")
+    for v, value in enumerate(solution.per_start):
+        print(f"  leader starting at vertex {v}: {value:.6f}")
+    if out is not None:
+        print(f"wrote {out}")
+    if args.json:
+        print(json.dumps({
+            "expected_iterations": solution.expected_iterations,
+            "per_start": solution.per_start.tolist(),
+            "states": solution.n_states,
+            "count_states": solution.space.size,
+            "sweeps": solution.sweeps,
+            "gap": solution.gap,
+            "seconds": round(solution.seconds, 4),
+            "max_dropped": solution.max_dropped,
+            "out": out,
+        }))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli.run(main, PROG))
