@@ -63,7 +63,8 @@ class EvaluationResult:
 
 @numba.njit(cache=True)
 def _evaluate_kernel(q, policy_d, epsilon, runs, max_iterations, initial, exact, target_counts, target_fractions,
-                     mu, task_d, move, stay, neighbours, conditional, rng, iterations, terminated):
+                     mu, task_d, move, stay, neighbours, conditional, log_complement, rng, iterations,
+                     terminated):
     m = initial.shape[0]
     n = 0
     for v in range(m):
@@ -78,7 +79,7 @@ def _evaluate_kernel(q, policy_d, epsilon, runs, max_iterations, initial, exact,
         k = 0
         while not done and k < max_iterations:
             a, _ = choose_action(q[f_index * m + leader], epsilon, rng)
-            leader = step_inplace(counts, leader, a, move, stay, neighbours, conditional, rng)
+            leader = step_inplace(counts, leader, a, move, stay, neighbours, conditional, log_complement, rng)
             k += 1
             if a == stay:
                 f_index = _f_index(counts, policy_d, n)

@@ -38,11 +38,14 @@ class EdgeRates:
         beta: ``(M, K)`` float64, ``beta[(v, u)]`` aligned with ``neighbours``, padded 0.
         conditional: ``(M, K)`` float64, ``beta_k / (1 - sum_{j<k} beta_j)``: the success probability of the k-th
             binomial in the sequential (exact) sampling of the multinomial ``(moves to u_1..u_K, stay)``.
+        log_complement: ``(M, K)`` float64, ``log(1 - conditional)``, precomputed for the sampler (a logarithm per
+            draw would cost as much as the draw).
     """
 
     neighbours: np.ndarray
     beta: np.ndarray
     conditional: np.ndarray
+    log_complement: np.ndarray
 
     def as_dict(self) -> dict[tuple[int, int], float]:
         """The rates as a ``{(v, u): beta}`` mapping."""
@@ -127,7 +130,7 @@ class Graph:
             for k in range(len(nbrs)):
                 conditional[v, k] = rates[v, k] / left
                 left -= rates[v, k]
-        return EdgeRates(neighbours, rates, conditional)
+        return EdgeRates(neighbours, rates, conditional, np.log1p(-conditional))
 
     def to_dict(self) -> dict:
         """A JSON-ready description (adjacency with self-edges, and the grid shape if any)."""

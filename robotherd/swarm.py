@@ -10,7 +10,8 @@ action ``a`` of the graph's table:
 
 The multinomial is drawn exactly as K sequential binomials, ``m_k ~ Bin(n_v - m_1 - ... - m_{k-1}, c_k)`` with
 ``c_k = beta_k / (1 - beta_1 - ... - beta_{k-1})`` (:attr:`EdgeRates.conditional`). Each binomial costs O(1) in
-its count (inversion for small means, BTPE otherwise), so a step costs the same for N = 10 or N = 10^6.
+its count (:mod:`robotherd.sampling`: inversion for small means, BTRS otherwise), so a step costs about the same
+for N = 10 or N = 10^6.
 
 The mean-field model (paper eq. 6) is the same step on fractions with the expected instead of the sampled moves:
 ``S'_u = S_u + beta_(v,u) S_v`` for the neighbours of ``v`` and ``S'_v = (1 - sum_u beta_(v,u)) S_v`` on Stay; it
@@ -26,38 +27,40 @@ import numba
 import numpy as np
 
 from robotherd.graph import EdgeRates, Graph
+from robotherd.sampling import binomial
 
 __all__ = ["mean_field_step", "step", "step_batch"]
 
 
 @numba.njit(cache=True)
-def repel(counts, vertex, neighbours, conditional, rng):
+def repel(counts, vertex, neighbours, conditional, log_complement, rng):
     """Repel the followers at ``vertex`` in place: the sequential-binomial multinomial draw described above."""
     remaining = counts[vertex]
     for k in range(neighbours.shape[1]):
         u = neighbours[vertex, k]
         if u < 0 or remaining == 0:
             break
-        moved = rng.binomial(remaining, conditional[vertex, k])
+        moved = binomial(remaining, conditional[vertex, k], log_complement[vertex, k], rng)
         counts[u] += moved
         remaining -= moved
     counts[vertex] = remaining
 
 
 @numba.njit(cache=True)
-def step_inplace(counts, leader, action, move, stay, neighbours, conditional, rng):
+def step_inplace(counts, leader, action, move, stay, neighbours, conditional, log_complement, rng):
     """One DTMC step on a single swarm's ``counts`` (modified in place); returns the leader's new vertex."""
     if action == stay:
-        repel(counts, leader, neighbours, conditional, rng)
+        repel(counts, leader, neighbours, conditional, log_complement, rng)
         return leader
     return move[leader, action]
 
 
 @numba.njit(cache=True)
-def step_batch_inplace(counts, leaders, actions, move, stay, neighbours, conditional, rng):
+def step_batch_inplace(counts, leaders, actions, move, stay, neighbours, conditional, log_complement, rng):
     """One DTMC step of B independent swarms: ``counts`` (B, M) and ``leaders`` (B,) are modified in place."""
     for b in range(counts.shape[0]):
-        leaders[b] = step_inplace(counts[b], leaders[b], actions[b], move, stay, neighbours, conditional, rng)
+        leaders[b] = step_inplace(counts[b], leaders[b], actions[b], move, stay, neighbours, conditional,
+                                  log_complement, rng)
 
 
 def step(
@@ -68,7 +71,7 @@ def step(
     _check_index(leader, graph.n_vertices, "leader vertex", "vertices")
     _check_index(action, graph.n_actions, "action", "actions")
     leader = step_inplace(new, int(leader), int(action), graph.move, graph.stay, rates.neighbours,
-                          rates.conditional, rng)
+                          rates.conditional, rates.log_complement, rng)
     return new, int(leader)
 
 
@@ -92,7 +95,8 @@ def step_batch(
         bad = (array < 0) | (array >= bound)
         if bad.any():
             raise ValueError(f"{name}[{int(np.argmax(bad))}] is {array[bad][0]}; {what} are 0..{bound - 1}")
-    step_batch_inplace(new, new_leaders, actions, graph.move, graph.stay, rates.neighbours, rates.conditional, rng)
+    step_batch_inplace(new, new_leaders, actions, graph.move, graph.stay, rates.neighbours, rates.conditional,
+                       rates.log_complement, rng)
     return new, new_leaders
 
 

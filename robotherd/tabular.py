@@ -42,6 +42,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from robotherd.swarm import step_inplace
 from robotherd.task import HerdingTask
 
 __all__ = [
@@ -331,108 +332,10 @@ def _td_update(q, s, a, target, alpha):
     q[s, a] += alpha * (target - q[s, a])
 
 
-_STIRLING_TAIL = np.array([0.0810614667953272, 0.0413406959554092, 0.0276779256849983, 0.02079067210376509,
-                           0.0166446911898211, 0.0138761288230707, 0.0118967099458917, 0.0104112652619720,
-                           0.00925546218271273, 0.00833056343336287])
-
-
-@numba.njit(cache=True)
-def _stirling_tail(k):
-    """``log(k!) - [(k + 1/2) log(k + 1) - (k + 1) + log(2 pi)/2]``: table below 10, series above."""
-    if k <= 9:
-        return _STIRLING_TAIL[np.int64(k)]
-    kp1sq = (k + 1.0) * (k + 1.0)
-    return (1.0 / 12 - (1.0 / 360 - 1.0 / 1260 / kp1sq) / kp1sq) / (k + 1.0)
-
-
-@numba.njit(cache=True)
-def _binomial_btrs(n, p, rng):
-    """Bin(n, p) for ``p <= 1/2`` and ``n p >= 10`` by Hormann's transformed rejection with squeeze (BTRS, 1993):
-    an exact rejection sampler, two uniforms per try, about 1.2 tries, logarithms only outside the squeeze."""
-    q = 1.0 - p
-    spq = np.sqrt(n * p * q)
-    b = 1.15 + 2.53 * spq
-    a = -0.0873 + 0.0248 * b + 0.01 * p
-    c = n * p + 0.5
-    v_r = 0.92 - 4.2 / b
-    r = p / q
-    alpha = (2.83 + 5.1 / b) * spq
-    m = np.floor((n + 1) * p)
-    while True:
-        u = rng.random() - 0.5
-        v = rng.random()
-        us = 0.5 - abs(u)
-        k = np.floor((2.0 * a / us + b) * u + c)
-        if us >= 0.07 and v <= v_r:
-            return np.int64(k)
-        if k < 0 or k > n:
-            continue
-        v = np.log(v * alpha / (a / (us * us) + b))
-        bound = ((m + 0.5) * np.log((m + 1) / (r * (n - m + 1))) + (n + 1) * np.log((n - m + 1) / (n - k + 1))
-                 + (k + 0.5) * np.log(r * (n - k + 1) / (k + 1)) + _stirling_tail(m) + _stirling_tail(n - m)
-                 - _stirling_tail(k) - _stirling_tail(n - k))
-        if v <= bound:
-            return np.int64(k)
-
-
-@numba.njit(cache=True)
-def _binomial_inversion(n, p, log_q, rng):
-    """Bin(n, p) by inversion of the CDF from 0 (one uniform; about ``n p + 1`` steps), ``log_q = log(1 - p)``."""
-    r = p / (1.0 - p)
-    while True:
-        px = np.exp(n * log_q)
-        u = rng.random()
-        x = 0
-        while u > px:
-            u -= px
-            x += 1
-            if x > n:  # rounding left u above the total mass: draw again
-                break
-            px = px * ((n - x + 1) * r) / x
-        if x <= n:
-            return x
-
-
-@numba.njit(cache=True)
-def binomial(n, p, log_q, rng):
-    """An exact Bin(n, p) draw: inversion when ``n min(p, 1-p) < 10``, else BTRS (mirrored for ``p > 1/2``).
-
-    The count core draws with ``rng.binomial``; this sampler has the same distribution (tests compare both with
-    the exact pmf) at about half the cost in compiled code, which is what the training loop needs.
-    """
-    if n == 0 or p <= 0.0:
-        return 0
-    if p >= 1.0:
-        return n
-    if p <= 0.5:
-        if n * p < 10.0:
-            return _binomial_inversion(n, p, log_q, rng)
-        return _binomial_btrs(n, p, rng)
-    if n * (1.0 - p) < 10.0:
-        return n - _binomial_inversion(n, 1.0 - p, np.log(p), rng)
-    return n - _binomial_btrs(n, 1.0 - p, rng)
-
-
-@numba.njit(cache=True)
-def _step_fast(counts, leader, action, move, stay, neighbours, conditional, log_q, rng):
-    """:func:`robotherd.swarm.step_inplace` with :func:`binomial` for the sequential-binomial multinomial."""
-    if action != stay:
-        return move[leader, action]
-    remaining = counts[leader]
-    for k in range(neighbours.shape[1]):
-        u = neighbours[leader, k]
-        if u < 0 or remaining == 0:
-            break
-        moved = binomial(remaining, conditional[leader, k], log_q[leader, k], rng)
-        counts[u] += moved
-        remaining -= moved
-    counts[leader] = remaining
-    return leader
-
-
 @numba.njit(cache=True)
 def _train_chunk(q, sarsa, alpha, gamma, epsilons, first, step_budget, max_iterations, initial, exact,
-                 target_counts, target_fractions, mu, D, move, stay, neighbours, conditional, rng, lengths):
+                 target_counts, target_fractions, mu, D, move, stay, neighbours, conditional, log_complement, rng,
+                 lengths):
     """Run episodes ``first, first+1, ...`` until all are done or ``step_budget`` steps were spent (checked
     between episodes only); returns ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length."""
     m = initial.shape[0]
@@ -440,7 +343,6 @@ def _train_chunk(q, sarsa, alpha, gamma, epsilons, first, step_budget, max_itera
     for v in range(m):
         n += initial[v]
     counts = np.empty(m, dtype=np.int64)
-    log_q = np.log1p(-conditional)
     steps = 0
     e = first
     n_episodes = epsilons.shape[0]
@@ -458,7 +360,7 @@ def _train_chunk(q, sarsa, alpha, gamma, epsilons, first, step_budget, max_itera
         a, _ = choose_action(q[s], epsilon, rng)
         k = 0
         while True:
-            leader = _step_fast(counts, leader, a, move, stay, neighbours, conditional, log_q, rng)
+            leader = step_inplace(counts, leader, a, move, stay, neighbours, conditional, log_complement, rng)
             done = False
             if a == stay:  # only a Stay changes the counts, hence F, the reward and termination
                 f_index = _f_index(counts, D, n)
@@ -500,7 +402,8 @@ def _kernel_args(task: HerdingTask):
     target_counts = task.target_counts if task.target_counts is not None else np.zeros(task.n_vertices, np.int64)
     return (task.initial_counts.astype(np.int64), bool(task.exact), target_counts.astype(np.int64),
             task.target_fractions.astype(np.float64), float(task.mu), int(task.D), task.graph.move,
-            int(task.graph.stay), task.rates.neighbours, task.rates.conditional)
+            int(task.graph.stay), task.rates.neighbours, task.rates.conditional,
+            task.rates.log_complement)
 
 
 def new_state(task: HerdingTask, config: TrainConfig) -> TrainState:
