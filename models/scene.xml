@@ -20,11 +20,13 @@
   <asset>
     <texture name="floor" type="2d" builtin="flat" width="512" height="512" rgb1="0.82 0.82 0.8"/>
     <material name="floor" texture="floor" reflectance="0.05"/>
+    <!-- Projected light is matte: no specular highlight may wash out the cell tints. -->
+    <material name="projection" specular="0" shininess="0"/>
   </asset>
 
   <default>
     <default class="projection">
-      <geom type="box" contype="0" conaffinity="0" group="1"/>
+      <geom type="box" contype="0" conaffinity="0" group="1" material="projection"/>
       <default class="cell">
         <geom size="0.8 0.5 0.0002"/>
       </default>

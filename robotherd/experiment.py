@@ -73,17 +73,20 @@ class _Progress:
 
     def __init__(self, recorder):
         self.recorder, self._last = recorder, 0.0
+        self.live = sys.stderr.isatty()  # a terminal gets one updating line, a log a line every 5 s
 
     def __call__(self, testbed, status) -> None:
         self.recorder(testbed, status)
         now = time.monotonic()
-        if now - self._last > 0.5:
+        if now - self._last > (0.5 if self.live else 5.0):
             self._last = now
-            print(f"\rvideo: {self.recorder.frames} frames, k = {status.k}, t = {testbed.time:.1f} s",
-                  end="", file=sys.stderr, flush=True)
+            line = f"video: {self.recorder.frames} frames, k = {status.k}, t = {testbed.time:.1f} s"
+            print(f"\r\033[K{line}" if self.live else line, end="" if self.live else "\n", file=sys.stderr,
+                  flush=True)
 
     def clear(self) -> None:
-        print("\r\033[K", end="", file=sys.stderr, flush=True)
+        if self.live:
+            print("\r\033[K", end="", file=sys.stderr, flush=True)
 
     def done(self) -> None:
         self.clear()
