@@ -14,7 +14,7 @@
   <visual>
     <global offwidth="1920" offheight="1080" azimuth="90" elevation="-60"/>
     <quality shadowsize="4096"/>
-    <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5" specular="0.1 0.1 0.1"/>
+    <headlight ambient="0.45 0.45 0.45" diffuse="0.25 0.25 0.25" specular="0.05 0.05 0.05"/>
   </visual>
 
   <asset>
@@ -40,8 +40,8 @@
   </default>
 
   <worldbody>
-    <light name="key" pos="0 -1 3" dir="0 0.3 -1" diffuse="0.6 0.6 0.6" castshadow="true"/>
-    <light name="fill" pos="0 1.5 2.5" dir="0 -0.4 -1" diffuse="0.25 0.25 0.25" castshadow="false"/>
+    <light name="key" pos="0 -1 3" dir="0 0.3 -1" diffuse="0.3 0.3 0.3" specular="0.1 0.1 0.1" castshadow="true"/>
+    <light name="fill" pos="0 1.5 2.5" dir="0 -0.4 -1" diffuse="0.15 0.15 0.15" specular="0.05 0.05 0.05" castshadow="false"/>
 
     <!-- Floor: contact bit 2 (wheels and casters). -->
     <geom name="floor" type="plane" size="2.2 1.6 0.05" material="floor" contype="0" conaffinity="2"

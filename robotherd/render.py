@@ -176,13 +176,15 @@ class VideoRecorder:
         draw.text((x0 + pad, pad + int(30 * scale)), label or "start", fill="black", font=font)
         draw.text((x0 + pad, pad + int(64 * scale)), f"t = {time:6.1f} s", fill=(90, 90, 90), font=small)
         fractions = counts / max(1, counts.sum())
-        base, top = h - int(40 * scale), int(140 * scale)
+        base, top = h - int(40 * scale), int(130 * scale)
         slot = (w - 2 * pad) / len(counts)
         for v in range(len(counts)):
             x = x0 + pad + v * slot
             for k, (value, colour) in enumerate(((self.target[v], _RED), (fractions[v], _BLUE))):
                 bx = x + slot * (0.1 + 0.4 * k)
                 draw.rectangle([bx, base - (base - top) * value, bx + slot * 0.38, base], fill=colour)
+            draw.text((x + slot * 0.5, base - (base - top) * fractions[v] - int(20 * scale)), str(counts[v]),
+                      fill=_BLUE, font=small)
             draw.text((x + slot * 0.4, base + int(6 * scale)), str(v), fill="black", font=small)
         draw.line([x0 + pad, base, x0 + w - pad, base], fill="black", width=max(1, int(2 * scale)))
         legend = base + int(24 * scale)

@@ -305,8 +305,9 @@ class Testbed:
         mujoco.mj_step(self._model, self._data, nstep=self.substeps)
 
     def set_leader(self, x: float, y: float) -> None:
-        """Move the projected leader disc to (x, y), m."""
+        """Move the projected leader disc to (x, y), m (kinematics are updated so a frame shows it at once)."""
         self._data.mocap_pos[self._leader] = (x, y, 0.0)
+        mujoco.mj_kinematics(self._model, self._data)
 
     def set_leader_mode(self, mode: str) -> None:
         """Colour the leader for ``"stay"`` (red) or ``"move"`` (blue)."""
