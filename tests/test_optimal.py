@@ -127,9 +127,8 @@ def _monte_carlo(solution, runs, seed, cap=5000):
     for _ in range(cap):
         if live.size == 0:
             break
-        c, lead = counts[live], leaders[live]
-        swarm.step_batch_inplace(c, lead, actions[space.rank(c), lead], task.graph.move, task.graph.stay,
-                                 task.rates.neighbours, task.rates.conditional, rng)
+        c, lead = swarm.step_batch(counts[live], leaders[live], actions[space.rank(counts[live]), leaders[live]],
+                                   task.graph, task.rates, rng)
         counts[live], leaders[live] = c, lead
         iterations[live] += 1
         live = live[~solution.terminal[space.rank(c)]]
