@@ -278,6 +278,7 @@ class OptimalSolution:
         stay_values: ``(S, M)``, ``W(n, v) = 1 + (P_v V(., v))(n)``, the expected iterations when staying at ``v``.
         terminal: ``(S,)`` bool, the terminal count states.
         sweeps: value-iteration sweeps done.
+        tol: the gap the solve was asked to reach (iterations).
         gap: the width of the certified interval holding both ``V*`` and ``values`` at the stop (iterations).
         seconds: wall time of the solve, building the transitions included.
         max_dropped: largest probability dropped from a row of a Stay transition.
@@ -290,6 +291,7 @@ class OptimalSolution:
     stay_values: np.ndarray
     terminal: np.ndarray
     sweeps: int
+    tol: float
     gap: float
     seconds: float
     max_dropped: float
@@ -390,7 +392,7 @@ def solve(
             previous = math.inf
     else:
         raise RuntimeError(f"value iteration did not reach tol={tol:g} in {max_sweeps} sweeps (gap {gap:.3g})")
-    return OptimalSolution(task, space, values, stay, terminal, sweep, gap,
+    return OptimalSolution(task, space, values, stay, terminal, sweep, float(tol), gap,
                            time.perf_counter() - start, transitions.max_dropped, transitions.nnz)
 
 
@@ -429,7 +431,7 @@ def save_solution(solution: OptimalSolution, path: str | Path) -> Path:
     q, task = policy_table(solution)
     training = {
         "method": "value iteration, certified gap",
-        "tol": DEFAULT_TOL if solution.gap <= DEFAULT_TOL else solution.gap,
+        "tol": solution.tol,
         "gap": solution.gap,
         "sweeps": solution.sweeps,
         "seconds": round(solution.seconds, 3),
