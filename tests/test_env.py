@@ -16,8 +16,10 @@ def test_registered_with_the_episode_limit():
 
 
 def test_check_env_passes():
-    check_env(HerdingEnv(n_agents=10, exact=True))
-    check_env(gym.make(robotherd.ENV_ID, render_mode="rgb_array").unwrapped)
+    check_env(HerdingEnv(n_agents=10, exact=True), skip_render_check=True)
+    env = gym.make(robotherd.ENV_ID, render_mode="rgb_array")
+    env.unwrapped.spec = env.spec  # lets check_env make the env in each declared render mode
+    check_env(env.unwrapped)
 
 
 def test_reset_options_and_info():
