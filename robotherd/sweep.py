@@ -1,0 +1,1009 @@
+"""The paper's simulation study (section 3, figs. 4-6) as sweeps of training-and-test jobs, run on Dask.
+
+A *sweep* is the product of its settings' values (every setting below takes a list of values). One *job* is one
+point of that product without ``test_n``: it trains a policy (seeded, :func:`robotherd.tabular.train`) on
+``train_n`` followers and then tests it on every N in ``test_n`` with the paper's protocol
+(:func:`robotherd.evaluate.evaluate`: 1000 greedy runs from the paper's initial fractions, capped at 1000
+iterations). So fig. 6, which tries each policy on eleven populations, trains each policy once.
+
+=================  ===========================================================================================
+setting            meaning (default)
+=================  ===========================================================================================
+``algo``           ``qlearning`` or ``sarsa``
+``beta``           repulsion rate per edge (probability per step); 0.05
+``train_n``        followers N during training; 100
+``test_n``         followers N of the tests; ``train`` (the job's own ``train_n``) or integers
+``D``              discretization levels; 20
+``mu``             MSE threshold of the terminal set, in training and tests; 0.0025
+``seed``           seed of the training run; 0
+``episodes``       training episodes; 5000
+``max_iterations`` iterations per training episode at most; 5000
+``alpha``          learning rate; 0.3
+``gamma``          discount factor; 0.9
+``epsilon``        exploration probability; 0.1
+``epsilon_decay``  ``none``, ``linear`` or ``exponential`` (to ``epsilon_min``); none
+``epsilon_min``    last episode's epsilon when decaying; 0.01
+``runs``           test runs per tested N; 1000
+``cap``            iterations per test run at most; 1000
+``test_seed``      seed of the test runs; 0
+=================  ===========================================================================================
+
+Every N must make the paper's initial fractions (0.4, 0.1, 0.1, 0.4) whole: a multiple of 10.
+
+Files, under the output folder ``OUT`` (results may go elsewhere with ``results``)::
+
+    OUT/policies/JOB.npz      the trained policy (robotherd.policy format), one per job
+    OUT/jobs/JOB.json         the job's settings, training figures and one evaluation per tested N
+    RESULTS/NAME.csv          one row per (job, tested N): every setting, then mean, std, median, p90,
+                              success_rate, train_steps, train_seconds, eval_seconds, policy (relative path)
+    RESULTS/NAME.png          the figure of the sweep's kind (fig4, fig5 or fig6)
+    RESULTS/report.md         the paper's section-3 trends checked against whichever of fig4.csv, fig5.csv,
+                              fig6.csv RESULTS holds
+
+``JOB`` names the job's main settings plus a hash of all of them. Workers compute and send the policy back as
+bytes; only the client writes, each file through a temporary file and ``os.replace``, the policy before the
+job file. A job counts as finished when its job file exists and covers the requested test Ns, so a restarted
+sweep skips finished jobs, a job killed half-way leaves no file (or only a policy, which it rewrites), and the
+CSV is rebuilt from the job files in the sweep's fixed job order: a rerun leaves it byte-identical.
+
+Execution: a ``dask.distributed`` client, by default on a ``LocalCluster`` on the loopback interface with one
+single-threaded worker process per CPU (the compiled training holds the GIL, so threads would not help); with
+``scheduler`` on an existing cluster. Before the jobs, one worker compiles the numba kernels (and fills their
+on-disk cache for the others); a worker lost mid-job is replaced by the scheduler and its job run again.
+
+Command line: ``python -m robotherd.sweep PRESET [--set KEY=V1,V2,...] [--out DIR] [--results DIR]
+[--scheduler ADDRESS] [--workers N]`` (``--help`` for all).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from robotherd import cli
+from robotherd.tabular import ALGORITHMS, EPSILON_DECAYS, TrainConfig
+from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
+
+__all__ = ["CSV_COLUMNS", "PRESETS", "Job", "Sweep", "SweepOutcome", "main", "parse_set", "preset", "run_job",
+           "run_sweep", "write_figure", "write_report"]
+
+PROG = "python -m robotherd.sweep"
+ALGO_LABELS = {"qlearning": "Q-learning", "sarsa": "SARSA"}
+_FORMAT = "robotherd-sweep-job"
+
+
+# ---------------------------------------------------------------- jobs and sweeps
+
+
+@dataclass(frozen=True)
+class Job:
+    """One training run and its tests (the fields are the sweep's settings; see the module docstring).
+
+    Attributes:
+        algo: ``"qlearning"`` or ``"sarsa"``.
+        beta: repulsion rate per edge (probability per step).
+        train_n: followers N during training.
+        D: discretization levels of each fraction.
+        mu: MSE threshold of the terminal set (training and tests).
+        seed: seed of the training run's generator.
+        episodes: training episodes.
+        max_iterations: iterations per training episode at most.
+        alpha: learning rate.
+        gamma: discount factor per iteration.
+        epsilon: exploration probability (of the first episode, when decaying).
+        epsilon_decay: ``"none"``, ``"linear"`` or ``"exponential"``.
+        epsilon_min: epsilon of the last episode when decaying.
+        runs: test runs per tested N.
+        cap: iterations per test run at most.
+        test_seed: seed of the test runs.
+        test_n: the tested N, in order (not part of the job's identity).
+    """
+
+    algo: str = "sarsa"
+    beta: float = 0.05
+    train_n: int = 100
+    D: int = 20
+    mu: float = 0.0025
+    seed: int = 0
+    episodes: int = 5000
+    max_iterations: int = 5000
+    alpha: float = 0.3
+    gamma: float = 0.9
+    epsilon: float = 0.1
+    epsilon_decay: str = "none"
+    epsilon_min: float = 0.01
+    runs: int = 1000
+    cap: int = 1000
+    test_seed: int = 0
+    test_n: tuple[int, ...] = field(default=(), compare=False)
+
+    def settings(self) -> dict:
+        """Every setting but ``test_n``: what the job's identity and its files are made of."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "test_n"}
+
+    @property
+    def id(self) -> str:
+        """``ALGO-bBETA-nN-dD-muMU-sSEED-HASH``: readable main settings and 10 hex digits of all of them."""
+        digest = hashlib.sha256(json.dumps(self.settings(), sort_keys=True).encode()).hexdigest()[:10]
+        return (f"{self.algo}-b{self.beta:g}-n{self.train_n}-d{self.D}-mu{self.mu:g}-s{self.seed}-{digest}")
+
+    def task(self, n: int | None = None) -> HerdingTask:
+        """The herding task at ``n`` followers (default ``train_n``), paper start and target."""
+        return HerdingTask(beta=self.beta, n_agents=self.train_n if n is None else n, initial=PAPER_INITIAL,
+                           target=PAPER_TARGET, D=self.D, mu=self.mu)
+
+    def config(self) -> TrainConfig:
+        return TrainConfig(self.algo, self.alpha, self.gamma, self.epsilon, self.epsilon_decay, self.epsilon_min,
+                           self.episodes, self.max_iterations, self.seed)
+
+    def check(self) -> None:
+        """Build the training config and every task once, so that a bad value fails before anything runs."""
+        try:
+            self.config()
+            for n in (self.train_n, *self.test_n):
+                self.task(n)
+        except ValueError as error:
+            raise ValueError(f"job {self.id}: {error}") from None
+        for name in ("runs", "cap"):
+            value = getattr(self, name)
+            if value < 1:
+                raise ValueError(f"{name} is {value}; it must be an integer >= 1")
+        if self.test_seed < 0:
+            raise ValueError(f"test_seed is {self.test_seed}; it must be an integer >= 0")
+
+
+_JOB_FIELDS = [f.name for f in dataclasses.fields(Job)]
+TRAIN = "train"
+"""The ``test_n`` value that stands for the job's own ``train_n``."""
+
+CSV_COLUMNS = ["job", *[n for n in _JOB_FIELDS if n != "test_n"][:3], "test_n",
+               *[n for n in _JOB_FIELDS if n != "test_n"][3:],
+               "mean", "std", "median", "p90", "success_rate", "train_steps", "train_seconds", "eval_seconds",
+               "policy"]
+
+
+def _parse_value(key: str, text: str):
+    kind = _KINDS[key]
+    if kind is str:
+        choices = {"algo": ALGORITHMS, "epsilon_decay": EPSILON_DECAYS}[key]
+        if text not in choices:
+            raise ValueError(f"--set {key}: {text!r} is not one of {', '.join(choices)}")
+        return text
+    if key == "test_n" and text == TRAIN:
+        return TRAIN
+    try:
+        value = kind(text)
+    except ValueError:
+        what = "an integer" if kind is int else "a number"
+        extra = f" or {TRAIN!r}" if key == "test_n" else ""
+        raise ValueError(f"--set {key}: {text!r} is not {what}{extra}") from None
+    if kind is float and not math.isfinite(value):
+        raise ValueError(f"--set {key}: {text!r} is not a finite number")
+    return value
+
+
+_KINDS: dict[str, type] = {f.name: (int if f.name == "test_n" else type(f.default)) for f in dataclasses.fields(Job)}
+
+
+def parse_set(text: str) -> tuple[str, tuple]:
+    """``"KEY=V1,V2,..."`` -> ``(KEY, (v1, v2, ...))`` with typed values; integers may be ranges ``A..B:STEP``.
+
+    Raises:
+        ValueError: no ``=``, an unknown key, an empty list, or a value of the wrong type (one line).
+    """
+    key, sep, values = text.partition("=")
+    key = key.strip()
+    if not sep:
+        raise ValueError(f"--set {text!r} is not KEY=VALUES (comma-separated)")
+    if key not in _KINDS:
+        raise ValueError(f"--set: unknown setting {key!r}; settings are {', '.join(_JOB_FIELDS)}")
+    parsed = []
+    for item in (x.strip() for x in values.split(",")):
+        if not item:
+            raise ValueError(f"--set {key}: empty value in {values!r}")
+        if _KINDS[key] is int and ".." in item:
+            start, _, rest = item.partition("..")
+            stop, _, step = rest.partition(":")
+            a, b, s = (_parse_value(key, x) for x in (start, stop, step or "1"))
+            if TRAIN in (a, b, s) or s < 1 or b < a:
+                raise ValueError(f"--set {key}: {item!r} is not a range A..B:STEP with A <= B and STEP >= 1")
+            parsed.extend(range(a, b + 1, s))
+        else:
+            parsed.append(_parse_value(key, item))
+    return key, tuple(dict.fromkeys(parsed))
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A named product of settings.
+
+    Attributes:
+        name: the name of its CSV and figure (a preset's name).
+        settings: setting -> the values it takes (settings left out take :class:`Job`'s default).
+        figure: the kind of figure drawn from its CSV: ``"fig4"``, ``"fig5"``, ``"fig6"`` or None.
+    """
+
+    name: str
+    settings: Mapping[str, tuple]
+    figure: str | None = None
+
+    def with_settings(self, changes: Mapping[str, Iterable]) -> Sweep:
+        """A copy with some settings' values replaced (or added)."""
+        merged = dict(self.settings)
+        for key, values in changes.items():
+            if key not in _KINDS:
+                raise ValueError(f"unknown setting {key!r}; settings are {', '.join(_JOB_FIELDS)}")
+            merged[key] = tuple(values)
+        return Sweep(self.name, merged, self.figure)
+
+    def jobs(self) -> list[Job]:
+        """The jobs, in the fixed order of the product (the settings in :class:`Job`'s field order, the last
+        varying fastest), each checked."""
+        keys = [k for k in _JOB_FIELDS if k != "test_n" and k in self.settings]
+        tests = self.settings.get("test_n", (TRAIN,))
+        grid = [()]
+        for key in keys:
+            grid = [point + (value,) for point in grid for value in self.settings[key]]
+        jobs = []
+        for point in grid:
+            values = dict(zip(keys, point))
+            n = values.get("train_n", Job.train_n)
+            values["test_n"] = tuple(dict.fromkeys(n if t == TRAIN else t for t in tests))
+            job = Job(**values)
+            job.check()
+            jobs.append(job)
+        ids = [job.id for job in jobs]
+        if len(set(ids)) != len(ids):
+            raise ValueError("the sweep lists the same job twice")
+        return jobs
+
+
+_PAPER_NS = tuple(range(10, 101, 10))
+_BOTH = ("qlearning", "sarsa")  # the paper's left and right columns
+PRESETS: dict[str, Sweep] = {
+    "fig4": Sweep("fig4", {"algo": _BOTH, "beta": (0.05,), "train_n": (100,), "D": (10, 20),
+                           "mu": (0.0005, 0.001, 0.0025, 0.005)}, "fig4"),
+    "fig5": Sweep("fig5", {"algo": _BOTH, "beta": (0.025, 0.05, 0.1), "train_n": _PAPER_NS, "D": (20,),
+                           "mu": (0.0025,)}, "fig5"),
+    # Fig. 6's text: D = 20, mu = 0.0025 and the three betas, as fig. 5.
+    "fig6": Sweep("fig6", {"algo": _BOTH, "beta": (0.025, 0.05, 0.1), "train_n": (10, 100, 1000),
+                           "test_n": _PAPER_NS + (1000,), "D": (20,), "mu": (0.0025,)}, "fig6"),
+    "tiny": Sweep("tiny", {"algo": _BOTH, "beta": (0.1,), "train_n": (10, 20), "test_n": (10, 20), "D": (5,),
+                           "mu": (0.005,), "episodes": (300,), "max_iterations": (300,), "runs": (100,),
+                           "cap": (200,)}, "fig6"),
+}
+"""The paper's sweeps (figs. 4, 5, 6) and a tiny one for tests."""
+
+
+def preset(name: str) -> Sweep:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; presets are {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+# ---------------------------------------------------------------- one job (runs on a worker)
+
+
+def run_job(job: Job) -> dict:
+    """Train ``job``'s policy, test it on every ``job.test_n``, and return the job record with the policy file's
+    bytes under ``"policy_bytes"`` (the caller writes it). Deterministic but for the timings."""
+    from robotherd.evaluate import evaluate
+    from robotherd.policy import Policy, save_policy
+    from robotherd.tabular import train
+
+    task, config = job.task(), job.config()
+    result = train(task, config)
+    training = config.to_dict() | {"steps": int(result.steps), "seconds": round(result.seconds, 3),
+                                   "mean_length_last_100": float(result.lengths[-100:].mean())}
+    policy = Policy(result.q, task)
+    evaluations = {}
+    for n in job.test_n:
+        e = evaluate(policy, job.task(n), runs=job.runs, max_iterations=job.cap, seed=job.test_seed)
+        evaluations[str(n)] = e.to_dict() | {"seconds": round(e.seconds, 4)}
+    with tempfile.TemporaryDirectory(prefix="robotherd-job-") as tmp:
+        own = evaluations.get(str(job.train_n))
+        path = save_policy(Path(tmp) / "policy.npz", result.q, task, config.algo, training, evaluation=own,
+                           notes=f"sweep job {job.id}")
+        data = path.read_bytes()
+    return {"format": _FORMAT, "id": job.id, "settings": job.settings(), "training": training,
+            "evaluations": evaluations, "policy_bytes": data}
+
+
+def _warm_up() -> int:
+    """Compile (or load from numba's cache) the training and test kernels; returns the process id."""
+    run_job(Job(algo="sarsa", beta=0.1, train_n=10, D=2, mu=0.005, episodes=2, max_iterations=5, runs=2, cap=5,
+                test_n=(10,)))
+    run_job(Job(algo="qlearning", beta=0.1, train_n=10, D=2, mu=0.005, episodes=2, max_iterations=5, runs=2, cap=5,
+                test_n=(10,)))
+    return os.getpid()
+
+
+# ---------------------------------------------------------------- files
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _job_file(out: Path, job: Job) -> Path:
+    return out / "jobs" / f"{job.id}.json"
+
+
+def _policy_file(out: Path, job: Job) -> Path:
+    return out / "policies" / f"{job.id}.npz"
+
+
+def _finished(out: Path, job: Job) -> dict | None:
+    """The job's record when its files are complete for ``job.test_n``, else None."""
+    try:
+        record = json.loads(_job_file(out, job).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("format") != _FORMAT or record.get("settings") != \
+            json.loads(json.dumps(job.settings())):
+        return None
+    if not all(str(n) in record.get("evaluations", {}) for n in job.test_n) or not _policy_file(out, job).is_file():
+        return None
+    return record
+
+
+def _store(out: Path, job: Job, record: dict, previous: dict | None) -> dict:
+    data = record.pop("policy_bytes")
+    if previous:  # keep the tests of an earlier, wider test_n list
+        record["evaluations"] = previous.get("evaluations", {}) | record["evaluations"]
+    _atomic_write(_policy_file(out, job), data)
+    _atomic_write(_job_file(out, job), (json.dumps(record, indent=1, sort_keys=True) + "\n").encode())
+    return record
+
+
+def _rows(jobs: Sequence[Job], records: Mapping[str, dict], out: Path, results: Path) -> list[dict]:
+    rows = []
+    for job in jobs:
+        record = records.get(job.id)
+        if record is None:
+            continue
+        policy = os.path.relpath(_policy_file(out, job), results)
+        for n in job.test_n:
+            e = record["evaluations"][str(n)]
+            row = {"job": job.id, **job.settings(), "test_n": n}
+            row.update(mean=e["mean"], std=e["std"], median=e["median"], p90=e["p90"],
+                       success_rate=e["success_rate"], train_steps=record["training"]["steps"],
+                       train_seconds=record["training"]["seconds"], eval_seconds=e["seconds"], policy=policy)
+            rows.append(row)
+    return rows
+
+
+def _write_csv(path: Path, rows: Sequence[dict]) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, CSV_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
+    _atomic_write(path, buffer.getvalue().encode())
+
+
+def read_csv(path: str | Path) -> list[dict]:
+    """A sweep CSV's rows with numbers as numbers."""
+    with open(path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    for row in rows:
+        for key, value in row.items():
+            kind = _KINDS.get(key, float if key not in ("job", "policy") else str)
+            if key in ("train_steps",):
+                kind = int
+            row[key] = kind(value) if kind is not str else value
+    return rows
+
+
+# ---------------------------------------------------------------- running
+
+
+@dataclass(frozen=True)
+class SweepOutcome:
+    """What :func:`run_sweep` did.
+
+    Attributes:
+        csv: the CSV written.
+        figure: the figure written (None for a sweep without a figure kind or with no rows).
+        report: ``report.md`` when written.
+        jobs: jobs in the sweep.
+        ran: jobs run now.
+        skipped: jobs found finished.
+        failed: ``(job id, error)`` of the jobs that raised.
+        seconds: wall time (s), cluster start included.
+    """
+
+    csv: Path
+    figure: Path | None
+    report: Path | None
+    jobs: int
+    ran: int
+    skipped: int
+    failed: list[tuple[str, str]]
+    seconds: float
+
+    @property
+    def jobs_per_minute(self) -> float:
+        return 60 * self.ran / self.seconds if self.seconds > 0 else 0.0
+
+
+class _ProgressBar:
+    """One updating line on stderr: ``[#####.....] 12/60 jobs  0:41 elapsed  ~1:05 left``."""
+
+    def __init__(self, label: str, total: int, done: int, enabled: bool, every: float = 0.5):
+        self.label, self.total, self.done, self.first = label, total, done, done
+        self.enabled, self.every = enabled, every
+        self.start, self.last, self.shown = time.monotonic(), 0.0, False
+        self.tty = sys.stderr.isatty()
+
+    def advance(self, force: bool = False) -> None:
+        self.done += 1 if not force else 0
+        now = time.monotonic()
+        if not self.enabled or (not force and self.done < self.total and now - self.last < self.every):
+            return
+        self.last = now
+        elapsed = now - self.start
+        ran = self.done - self.first
+        left = (self.total - self.done) * elapsed / ran if ran else float("nan")
+        width = 30
+        filled = int(width * self.done / max(self.total, 1))
+        line = (f"{self.label}: [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} jobs  "
+                f"{_clock(elapsed)} elapsed" + (f"  ~{_clock(left)} left" if math.isfinite(left) else ""))
+        sys.stderr.write(("\r" + line) if self.tty else (line + "\n"))
+        sys.stderr.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.enabled and self.shown and self.tty:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _clock(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}" if seconds >= 3600 \
+        else f"{seconds // 60}:{seconds % 60:02d}"
+
+
+def _default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def run_sweep(sweep: Sweep, out: str | Path, results: str | Path | None = None, scheduler: str | None = None,
+              workers: int | None = None, progress: bool = True,
+              on_start: Callable[[object], None] | None = None) -> SweepOutcome:
+    """Run the sweep's unfinished jobs on Dask, then write its CSV, its figure and (for fig4/5/6) report.md.
+
+    Args:
+        sweep: the sweep (:func:`preset`, :meth:`Sweep.with_settings`).
+        out: folder of the policies and job files.
+        results: folder of the CSV, figure and report (default ``out``).
+        scheduler: address of an existing Dask scheduler (``tcp://host:8786``); None starts a LocalCluster on
+            127.0.0.1 with ``workers`` single-threaded worker processes (default one per CPU).
+        workers: LocalCluster size; ignored with ``scheduler``.
+        progress: show the progress line on stderr.
+        on_start: called with the Dask client once the jobs are submitted (for tests and monitoring).
+
+    With a remote scheduler the workers need robotherd installed; they need no shared file system.
+    """
+    start = time.monotonic()
+    out = Path(out)
+    results = out if results is None else Path(results)
+    jobs = sweep.jobs()
+    records: dict[str, dict] = {}
+    todo: list[tuple[Job, dict | None]] = []
+    for job in jobs:
+        record = _finished(out, job)
+        if record is not None:
+            records[job.id] = record
+        else:
+            try:
+                previous = json.loads(_job_file(out, job).read_text())
+            except (OSError, ValueError):
+                previous = None
+            if previous is not None and previous.get("settings") == json.loads(json.dumps(job.settings())):
+                # a wider rerun: test the union, keeping the order of this sweep's list first
+                wanted = list(job.test_n) + [int(n) for n in previous.get("evaluations", {})
+                                             if int(n) not in job.test_n]
+                todo.append((dataclasses.replace(job, test_n=tuple(wanted)), previous))
+            else:
+                todo.append((job, None))
+    failed: list[tuple[str, str]] = []
+    bar = _ProgressBar(sweep.name, len(jobs), len(records), progress)
+    if todo:
+        failed = _run_on_dask(todo, out, records, scheduler, workers, bar, on_start)
+    bar.close()
+    results.mkdir(parents=True, exist_ok=True)
+    rows = _rows(jobs, records, out, results)
+    csv_path = results / f"{sweep.name}.csv"
+    _write_csv(csv_path, rows)
+    figure = None
+    if sweep.figure and rows:
+        figure = write_figure(rows, results / f"{sweep.name}.png", sweep.figure)
+    report = None
+    if sweep.figure and sweep.name in _REPORTED:
+        report = write_report(results)
+    return SweepOutcome(csv_path, figure, report, len(jobs), len(todo), len(jobs) - len(todo), failed,
+                        time.monotonic() - start)
+
+
+def _run_on_dask(todo, out: Path, records: dict, scheduler, workers, bar: _ProgressBar, on_start) -> list:
+    import logging
+
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers or _default_workers(), threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR)
+    failed = []
+    try:
+        with Client(cluster if cluster is not None else scheduler) as client:
+            # One worker compiles first, so the others load the kernels from numba's cache instead of all
+            # compiling at once.
+            client.submit(_warm_up, pure=False).result()
+            futures = {}
+            for job, previous in todo:
+                futures[client.submit(run_job, job, key=f"robotherd-job-{job.id}")] = (job, previous)
+            if on_start is not None:
+                on_start(client)
+            for future in as_completed(list(futures)):
+                job, previous = futures.pop(future)
+                try:
+                    record = future.result()
+                except Exception as error:  # noqa: BLE001 - a failed job is reported, the others go on
+                    failed.append((job.id, f"{type(error).__name__}: {error}"))
+                else:
+                    records[job.id] = _store(out, job, record, previous)
+                future.release()
+                bar.advance()
+    finally:
+        if cluster is not None:
+            cluster.close()
+    return failed
+
+
+# ---------------------------------------------------------------- figures
+
+
+def _pooled(rows) -> dict:
+    """Mean, std and success rate over the test runs of ``rows`` taken together (e.g. several seeds)."""
+    runs = sum(r["runs"] for r in rows)
+    mean = sum(r["mean"] * r["runs"] for r in rows) / runs
+    square = sum((r["std"] ** 2 + r["mean"] ** 2) * r["runs"] for r in rows) / runs
+    return {"mean": mean, "std": math.sqrt(max(square - mean * mean, 0.0)),
+            "success_rate": sum(r["success_rate"] * r["runs"] for r in rows) / runs, "rows": len(rows)}
+
+
+def _group(rows, *keys) -> dict:
+    """``rows`` pooled (:func:`_pooled`) by the values of ``keys``: settings not named (seeds) are merged."""
+    groups: dict[tuple, list] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+    return {key: _pooled(group) for key, group in groups.items()}
+
+
+def _series(rows, match: Mapping, x: str) -> tuple[list, list, list]:
+    pooled = _group([r for r in rows if all(r[k] == v for k, v in match.items())], x)
+    xs = sorted(k[0] for k in pooled)
+    return xs, [pooled[(v,)]["mean"] for v in xs], [pooled[(v,)]["std"] for v in xs]
+
+
+def write_figure(rows: Sequence[dict], path: str | Path, kind: str) -> Path:
+    """Draw a sweep's rows as the paper's figure ``kind`` (one column per algorithm, Q-learning left).
+
+    * ``fig4``: mean iterations vs mu (log y), one line per D with its +-1 std band.
+    * ``fig5``: mean iterations vs N (tested on the training N), one line per beta in the top row, then one
+      row per beta with its +-1 std band.
+    * ``fig6``: mean iterations vs tested N (log x), one row per beta, one line per training N with its band.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+
+    algos = [a for a in ("qlearning", "sarsa") if any(r["algo"] == a for r in rows)]
+
+    def values(key):
+        return sorted({r[key] for r in rows})
+
+    if kind == "fig4":
+        x, series, facets, logx, logy, xlabel = "mu", "D", [({}, True)], False, True, r"MSE threshold $\mu$"
+    elif kind == "fig5":
+        x, series, logx, logy, xlabel = "test_n", "beta", False, False, "followers $N$ (trained and tested)"
+        facets = [({}, False)] + [({"beta": b}, True) for b in values("beta")]
+    elif kind == "fig6":
+        x, series, logx, logy, xlabel = "test_n", "train_n", True, False, "followers $N$ tested"
+        facets = [({"beta": b}, True) for b in values("beta")]
+    else:
+        raise ValueError(f"unknown figure kind {kind!r}; kinds are fig4, fig5, fig6")
+    symbol = {"D": "D", "beta": r"\beta", "train_n": r"N_{\mathrm{train}}"}[series]
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, axes = plt.subplots(len(facets), len(algos), figsize=(4.6 * len(algos), 2.9 * len(facets) + 0.4),
+                             squeeze=False, sharex=True)
+    for i, (facet, band) in enumerate(facets):
+        for j, algo in enumerate(algos):
+            ax = axes[i][j]
+            for k, value in enumerate(values(series)):
+                if facet.get(series, value) != value:
+                    continue
+                xs, means, stds = _series(rows, {"algo": algo, series: value, **facet}, x)
+                if not xs:
+                    continue
+                color = colors[k % len(colors)]
+                ax.plot(xs, means, "o-", color=color, ms=4, lw=1.2, label=f"${symbol}={value:g}$")
+                if band:
+                    low = [max(m - s, 1.0 if logy else 0.0) for m, s in zip(means, stds)]  # iterations >= 0
+                    ax.fill_between(xs, low, [m + s for m, s in zip(means, stds)], color=color, alpha=0.2, lw=0)
+            title = ALGO_LABELS.get(algo, algo)
+            if facet:
+                title += "".join(f", $\\beta={v:g}$" for v in facet.values())
+            ax.set_title(title, fontsize=10)
+            if logx:
+                ax.set_xscale("log")
+                ticks = values(x)
+                ticks = ticks if len(ticks) <= 4 else [v for v in ticks if v in (10, 20, 50, 100, 200, 500, 1000)]
+                ax.set_xticks(ticks, [f"{v:g}" for v in ticks])
+                ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            if logy:
+                ax.set_yscale("log")
+            ax.grid(True, alpha=0.3)
+            ax.tick_params(labelsize=8)
+            if j == 0:
+                ax.set_ylabel("iterations to target", fontsize=9)
+            if i == len(facets) - 1:
+                ax.set_xlabel(xlabel, fontsize=9)
+            ax.legend(fontsize=7, loc="best")
+    fig.suptitle("mean iterations over the test runs" + (", $\\pm$1 std shaded" if any(b for _, b in facets)
+                                                           else ""), fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=80, metadata={"Software": None})
+    plt.close(fig)
+    from PIL import Image
+
+    small = io.BytesIO()  # a 128-colour palette: a third of the bytes, no visible loss on line plots
+    Image.open(buffer).convert("RGB").quantize(colors=128, dither=Image.Dither.NONE).save(small, "PNG",
+                                                                                           optimize=True)
+    _atomic_write(path, small.getvalue())
+    return path
+
+
+# ---------------------------------------------------------------- report
+
+
+_REPORTED = ("fig4", "fig5", "fig6")
+TOLERANCE = 0.2
+"""Relative difference below which two means count as "about the same" in the report (20 %)."""
+
+
+def _verdict(hits: int, total: int) -> str:
+    if total == 0:
+        return "n/a"
+    if hits == total:
+        return "holds"
+    return "partly" if hits * 2 >= total else "does not hold"
+
+
+def _f(x: float) -> str:
+    return f"{x:.0f}" if abs(x) >= 100 else f"{x:.1f}"
+
+
+def _close(a: float, b: float) -> bool:
+    return abs(a - b) <= TOLERANCE * max(abs(a), abs(b))
+
+
+def _index(rows, *keys):
+    return _group(rows, *keys)
+
+
+def _fig4_checks(rows, fig5):
+    checks = []
+    t = _index(rows, "algo", "D", "mu")
+    algos = sorted({r["algo"] for r in rows}, key=list(ALGO_LABELS).index)
+    ds, mus = sorted({r["D"] for r in rows}), sorted({r["mu"] for r in rows})
+    claim = "the mean number of iterations decreases as mu increases, for constant D"
+    for a in algos:
+        for d in ds:
+            m = [t[a, d, mu]["mean"] for mu in mus if (a, d, mu) in t]
+            down = sum(y < x for x, y in zip(m, m[1:]))
+            checks.append((claim, f"{ALGO_LABELS[a]}, D={d}", _verdict(down, len(m) - 1),
+                           "mean " + " > ".join(_f(x) for x in m) if down == len(m) - 1 else
+                           "mean " + " -> ".join(_f(x) for x in m) + f" ({down} of {len(m) - 1} steps down)"))
+    if len(ds) >= 2:
+        claim = "at low mu the mean decreases when D is increased"
+        low = mus[:2]
+        for a in algos:
+            pairs = [(mu, t[a, ds[0], mu]["mean"], t[a, ds[-1], mu]["mean"]) for mu in low
+                     if (a, ds[0], mu) in t and (a, ds[-1], mu) in t]
+            hits = sum(hi < lo for _, lo, hi in pairs)
+            checks.append((claim, ALGO_LABELS[a], _verdict(hits, len(pairs)),
+                           "; ".join(f"mu={mu:g}: D={ds[0]} {_f(lo)}, D={ds[-1]} {_f(hi)}" for mu, lo, hi in pairs)))
+    claim = (f"as mu increases the std decreases or stays about constant (no rise over {TOLERANCE:.0%}), "
+             "except SARSA at D=20")
+    for a in algos:
+        for d in ds:
+            s = [t[a, d, mu]["std"] for mu in mus if (a, d, mu) in t]
+            ok = sum(y <= x * (1 + TOLERANCE) for x, y in zip(s, s[1:]))
+            exception = a == "sarsa" and d == 20
+            checks.append((claim, f"{ALGO_LABELS[a]}, D={d}" + (" (the paper's exception)" if exception else ""),
+                           _verdict(ok, len(s) - 1), "std " + " -> ".join(_f(x) for x in s)))
+    if fig5:
+        claim = "mu < 0.0025 at N=100 needs more iterations than the N=100 point of Fig. 5 (mu=0.0025, D=20)"
+        f5 = _index(fig5, "algo", "beta", "test_n")
+        for a in algos:
+            ref = f5.get((a, 0.05, 100))
+            if ref is None:
+                continue
+            pts = [(mu, t[a, 20, mu]["mean"]) for mu in mus if mu < 0.0025 and (a, 20, mu) in t]
+            hits = sum(m > ref["mean"] for _, m in pts)
+            checks.append((claim, f"{ALGO_LABELS[a]}, D=20", _verdict(hits, len(pts)),
+                           f"Fig. 5 N=100, beta=0.05: {_f(ref['mean'])}; here " +
+                           ", ".join(f"mu={mu:g}: {_f(m)}" for mu, m in pts)))
+    return checks
+
+
+def _fig5_checks(rows):
+    checks = []
+    t = _index(rows, "algo", "beta", "test_n")
+    algos = sorted({r["algo"] for r in rows}, key=list(ALGO_LABELS).index)
+    betas, ns = sorted({r["beta"] for r in rows}), sorted({r["test_n"] for r in rows})
+    big = [n for n in ns if n > 50]
+    if {0.05, 0.1} <= set(betas):
+        claim = f"raising beta from 0.05 to 0.1 does not significantly affect the mean (within {TOLERANCE:.0%})"
+        for a in algos:
+            pairs = [(n, t[a, 0.05, n]["mean"], t[a, 0.1, n]["mean"]) for n in ns]
+            hits = sum(_close(x, y) for _, x, y in pairs)
+            m05 = sum(x for _, x, _ in pairs) / len(pairs)
+            m10 = sum(y for _, _, y in pairs) / len(pairs)
+            checks.append((claim, ALGO_LABELS[a], _verdict(hits, len(pairs)),
+                           f"within {TOLERANCE:.0%} at {hits} of {len(pairs)} N; averages over N: beta=0.05 "
+                           f"{_f(m05)}, beta=0.1 {_f(m10)}"))
+    if {0.025, 0.05} <= set(betas):
+        claim = "lowering beta from 0.05 to 0.025 raises the mean, evident for N > 50"
+        for a in algos:
+            pairs = [(n, t[a, 0.025, n]["mean"], t[a, 0.05, n]["mean"]) for n in big]
+            hits = sum(x > y for _, x, y in pairs)
+            checks.append((claim, ALGO_LABELS[a], _verdict(hits, len(pairs)),
+                           f"higher at {hits} of {len(pairs)} N > 50; " +
+                           ", ".join(f"N={n}: {_f(x)} vs {_f(y)}" for n, x, y in pairs)))
+    if len(algos) == 2:
+        claim = f"Q-learning and SARSA give similar numbers of iterations at each N (within {TOLERANCE:.0%})"
+        for b in betas:
+            pairs = [(n, t[algos[0], b, n]["mean"], t[algos[1], b, n]["mean"]) for n in ns]
+            hits = sum(_close(x, y) for _, x, y in pairs)
+            far = [f"N={n}: {_f(x)} vs {_f(y)}" for n, x, y in pairs if not _close(x, y)]
+            checks.append((claim, f"beta={b:g}", _verdict(hits, len(pairs)),
+                           f"within {TOLERANCE:.0%} at {hits} of {len(pairs)} N" + ("; apart: " + ", ".join(far)
+                                                                                   if far else "")))
+    if 50 in ns and big:
+        claim = (f"above N=50 the mean decreases slightly or stays about constant (no N > 50 over "
+                 f"{TOLERANCE:.0%} above N=50)")
+        for a in algos:
+            for b in betas:
+                m = [t[a, b, n]["mean"] for n in [50] + big]
+                hits = sum(y <= m[0] * (1 + TOLERANCE) for y in m[1:])
+                checks.append((claim, f"{ALGO_LABELS[a]}, beta={b:g}", _verdict(hits, len(m) - 1),
+                               "N=50..100: " + ", ".join(_f(x) for x in m)))
+    return checks
+
+
+def _fig6_checks(rows, fig5):
+    checks = []
+    t = _index(rows, "algo", "beta", "train_n", "test_n")
+    algos = sorted({r["algo"] for r in rows}, key=list(ALGO_LABELS).index)
+    betas = sorted({r["beta"] for r in rows})
+    trains, tests = sorted({r["train_n"] for r in rows}), sorted({r["test_n"] for r in rows})
+    small, large = trains[0], trains[1:]
+    claim = (f"policies trained on N={small} need more iterations on N > {small} than the policies trained on "
+             f"{' and '.join(f'N={n}' for n in large)}")
+    for a in algos:
+        for b in betas:
+            pts = [(n, t[a, b, small, n]["mean"], min(t[a, b, L, n]["mean"] for L in large)) for n in tests
+                   if n > small and all((a, b, L, n) in t for L in large) and (a, b, small, n) in t]
+            hits = sum(x > y for _, x, y in pts)
+            checks.append((claim, f"{ALGO_LABELS[a]}, beta={b:g}", _verdict(hits, len(pts)),
+                           f"higher at {hits} of {len(pts)} tested N; N=100: " +
+                           next((f"{_f(x)} vs best {_f(y)}" for n, x, y in pts if n == 100), "-") +
+                           "; N=1000: " + next((f"{_f(x)} vs best {_f(y)}" for n, x, y in pts if n == 1000), "-")))
+    if fig5:
+        f5 = _index(fig5, "algo", "beta", "test_n")
+        claim = ("the reverse: policies trained on a larger N than tested need fewer iterations than the policy "
+                 "trained and tested on that N (Fig. 5), N > 10")
+        for a in algos:
+            for b in betas:
+                pts = [(L, n, t[a, b, L, n]["mean"], f5[a, b, n]["mean"]) for L in large for n in tests
+                       if 10 < n < L and (a, b, L, n) in t and (a, b, n) in f5]
+                hits = sum(x < y for _, _, x, y in pts)
+                averages = []
+                for L in large:
+                    mine = [(x, y) for l2, _, x, y in pts if l2 == L]
+                    if mine:
+                        averages.append(f"trained on {L}: {_f(sum(x for x, _ in mine) / len(mine))} vs matched "
+                                        f"{_f(sum(y for _, y in mine) / len(mine))}")
+                checks.append((claim, f"{ALGO_LABELS[a]}, beta={b:g}", _verdict(hits, len(pts)),
+                               f"fewer at {hits} of {len(pts)} (train N, test N) pairs; averages over the tested "
+                               f"N: " + "; ".join(averages)))
+    if 10 in tests and small == 10:
+        claim = ("exception: trained on N=100 and 1000 and tested on N=10 needs many more iterations than "
+                 f"trained and tested on N=10 (over {TOLERANCE:.0%} more)")
+        for a in algos:
+            for b in betas:
+                own = t[a, b, 10, 10]["mean"]
+                others = [(L, t[a, b, L, 10]["mean"]) for L in large if (a, b, L, 10) in t]
+                hits = sum(m > own * (1 + TOLERANCE) for _, m in others)
+                checks.append((claim, f"{ALGO_LABELS[a]}, beta={b:g}", _verdict(hits, len(others)),
+                               f"trained on 10: {_f(own)}; " + ", ".join(f"on {L}: {_f(m)}" for L, m in others)))
+    return checks
+
+
+def _claims(checks) -> list[str]:
+    """Checks grouped by claim: a numbered claim, then one bullet per case with its verdict and numbers."""
+    lines, claims = [], list(dict.fromkeys(c[0] for c in checks))
+    for i, claim in enumerate(claims, 1):
+        lines.append(f"{i}. *{claim[0].upper() + claim[1:]}.*")
+        for _, case, verdict, numbers in (c for c in checks if c[0] == claim):
+            lines.append(f"   - {case}: **{verdict}**: {numbers}")
+    return lines
+
+
+def _summary(checks) -> str:
+    counts = {v: sum(c[2] == v for c in checks) for v in ("holds", "partly", "does not hold")}
+    return ", ".join(f"{n} {v}" for v, n in counts.items() if n)
+
+
+def write_report(results: str | Path) -> Path:
+    """Write ``results/report.md``: the trends section 3 of the paper states, checked point by point against
+    ``fig4.csv``, ``fig5.csv`` and ``fig6.csv`` in ``results`` (those present), with the numbers.
+
+    A verdict is "holds" when every case of a claim agrees, "partly" when at least half do, else "does not
+    hold". "About the same" / "not significantly" means within :data:`TOLERANCE` (relative). The text is a
+    function of the CSVs alone, so rewriting it from the same CSVs gives the same bytes.
+    """
+    results = Path(results)
+    data = {name: read_csv(results / f"{name}.csv") for name in _REPORTED if (results / f"{name}.csv").is_file()}
+    data = {k: v for k, v in data.items() if v}
+    lines = ["# The paper's simulation study (section 3, figs. 4-6), reproduced", "",
+             "Written by `python -m robotherd.sweep` from the CSVs beside it; each row is one policy trained "
+             "with the listed settings and tested with 1000 runs (capped at 1000 iterations) from the paper's "
+             "initial fractions (0.4, 0.1, 0.1, 0.4) to MSE < mu of (0.1, 0.4, 0.4, 0.1), the leader starting "
+             "at a uniformly random cell. A run that does not converge counts as 1000 iterations, so where the "
+             "success rate is below 100 % the mean is a lower bound and the std is squeezed.", "",
+             f"Verdicts: **holds** when every case agrees, **partly** when at least half do, **does not hold** "
+             f"otherwise; \"about the same\" and \"not significantly\" mean within {TOLERANCE:.0%} of each other. "
+             "One training seed per setting, as in the paper: one policy's quality varies from seed to seed, so "
+             "small differences between neighbouring points are noise.", ""]
+    for name, rows in data.items():
+        first = rows[0]
+        lines.append(f"Settings of {name}: " + ", ".join(f"{k}={first[k]}" for k in
+                                                           ("episodes", "max_iterations", "alpha", "gamma",
+                                                            "epsilon", "epsilon_decay", "seed", "runs", "cap")))
+        lines.append("")
+    sections = {
+        "fig4": ("Fig. 4: iterations vs mu (N=100, beta=0.05, D=10 and 20)",
+                 lambda: _fig4_checks(data["fig4"], data.get("fig5"))),
+        "fig5": ("Fig. 5: iterations vs N, trained and tested on the same N (D=20, mu=0.0025)",
+                 lambda: _fig5_checks(data["fig5"])),
+        "fig6": ("Fig. 6: policies trained on N=10, 100, 1000, tested on N=10..100 and 1000 (D=20, mu=0.0025)",
+                 lambda: _fig6_checks(data["fig6"], data.get("fig5"))),
+    }
+    for name, (title, make) in sections.items():
+        if name not in data:
+            continue
+        checks = make()
+        rows = data[name]
+        runs = sum(r["runs"] for r in rows)
+        success = sum(r["success_rate"] * r["runs"] for r in rows) / runs
+        medians = sorted(r["median"] for r in rows)
+        lines += [f"## {title}", "", f"![{name}]({name}.png)", "", f"In short: {_summary(checks)}.", "",
+                  f"{100 * success:.1f} % of its {runs} test runs reach the target within the cap; "
+                  f"{sum(r['success_rate'] == 1 for r in rows)} of its {len(rows)} points converge in every run. "
+                  f"Medians range {medians[0]:g}..{medians[-1]:g} iterations (middle value "
+                  f"{medians[len(medians) // 2]:g})" + (", so most means here are set by the runs that hit the cap."
+                                                       if success < 0.9 else "."), ""]
+        lines += _claims(checks)
+        lines += ["", "<details><summary>all points</summary>", "", _points(name, data[name]), "", "</details>", ""]
+    if not data:
+        lines.append("No fig4.csv, fig5.csv or fig6.csv here yet.")
+    path = results / "report.md"
+    _atomic_write(path, ("\n".join(lines).rstrip() + "\n").encode())
+    return path
+
+
+def _points(name: str, rows) -> str:
+    keys = {"fig4": ("algo", "D", "mu"), "fig5": ("algo", "beta", "test_n"),
+            "fig6": ("algo", "beta", "train_n", "test_n")}[name]
+    head = "| " + " | ".join(keys) + " | mean | std | median | success |"
+    lines = [head, "|" + " --- |" * (len(keys) + 4)]
+    for r in rows:
+        lines.append("| " + " | ".join(f"{r[k]:g}" if isinstance(r[k], float) else str(r[k]) for k in keys) +
+                     f" | {r['mean']:.1f} | {r['std']:.1f} | {r['median']:g} | {100 * r['success_rate']:.1f} % |")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------- command line
+
+
+def _parser() -> cli.ArgumentParser:
+    p = cli.ArgumentParser(
+        prog=PROG,
+        description="Run the paper's simulation study (figs. 4-6) as a sweep of train-and-test jobs on Dask: "
+                    "train each policy (seeded), test it on every tested N (1000 runs, capped at 1000 "
+                    "iterations), write a CSV (one row per job and tested N), the figure and report.md. "
+                    "A rerun skips finished jobs.",
+        epilog="Presets: fig4 (mu in 0.0005,0.001,0.0025,0.005; N=100; beta=0.05; D in 10,20), fig5 (N=10..100 by "
+               "10; beta in 0.025,0.05,0.1; mu=0.0025; D=20), fig6 (trained on N in 10,100,1000, tested on "
+               "N=10..100 by 10 and 1000; beta, mu and D as fig5), tiny (4 small jobs, seconds). Settings for "
+               "--set: " + ", ".join(_JOB_FIELDS) + "; test_n=train tests on the training N. Bad values exit "
+               "with status 2; failed jobs with status 1.",
+    )
+    p.add_argument("preset", metavar="PRESET", help="fig4, fig5, fig6 or tiny")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=V1,V2",
+                   help="replace or add a setting's values (comma-separated; integer ranges A..B:STEP); "
+                        "repeatable, e.g. --set episodes=500 --set seed=0,1")
+    p.add_argument("--out", type=Path, metavar="DIR", help="folder of the policies and job files "
+                   "(default renders/sweeps/PRESET)")
+    p.add_argument("--results", type=Path, metavar="DIR", help="folder of the CSV, figure and report.md "
+                   "(default --out)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask scheduler (tcp://host:8786) instead "
+                   "of a local cluster")
+    p.add_argument("--workers", type=cli.positive_int, metavar="N",
+                   help=f"local cluster's worker processes (default one per CPU: {_default_workers()})")
+    p.add_argument("--dry-run", action="store_true", help="list the jobs and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    sweep = preset(args.preset)
+    changes = dict(parse_set(text) for text in args.set)
+    sweep = sweep.with_settings(changes)
+    jobs = sweep.jobs()
+    if args.dry_run:
+        for job in jobs:
+            print(job.id, "test_n=" + ",".join(map(str, job.test_n)))
+        print(f"{len(jobs)} jobs, {sum(len(j.test_n) for j in jobs)} rows")
+        return 0
+    out = args.out or Path("renders") / "sweeps" / args.preset
+    outcome = run_sweep(sweep, out, args.results, args.scheduler, args.workers, progress=not args.quiet)
+    wrote = ", ".join(str(p) for p in (outcome.csv, outcome.figure, outcome.report) if p is not None)
+    print(f"{sweep.name}: {outcome.jobs} jobs ({outcome.ran} run, {outcome.skipped} already done) in "
+          f"{outcome.seconds:.1f} s ({outcome.jobs_per_minute:.1f} jobs/min); wrote {wrote}")
+    for job_id, error in outcome.failed:
+        print(f"{PROG}: job {job_id} failed: {error}", file=sys.stderr)
+    return 1 if outcome.failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli.run(main, PROG))

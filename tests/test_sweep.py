@@ -1,0 +1,200 @@
+"""Sweeps: presets and --set, the tiny preset on a real local Dask cluster, restarts, a worker killed mid-sweep,
+the report's checks, and the command line's errors."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from robotherd import cli
+from robotherd.evaluate import evaluate
+from robotherd.policy import load_policy
+from robotherd.sweep import (CSV_COLUMNS, PROG, Job, _write_csv, main, parse_set, preset, run_sweep,
+                             write_report)
+
+TIMINGS = ("train_seconds", "eval_seconds")
+
+
+def _read(path):
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _without_timings(rows):
+    return [{k: v for k, v in r.items() if k not in TIMINGS} for r in rows]
+
+
+def test_presets_are_the_papers_and_fig6_trains_once_per_training_setting():
+    fig4, fig5, fig6 = (preset(name).jobs() for name in ("fig4", "fig5", "fig6"))
+    assert len(fig4) == 2 * 2 * 4 and {(j.train_n, j.beta, j.test_n) for j in fig4} == {(100, 0.05, (100,))}
+    assert {j.mu for j in fig4} == {0.0005, 0.001, 0.0025, 0.005} and {j.D for j in fig4} == {10, 20}
+    assert len(fig5) == 2 * 3 * 10 and all(j.test_n == (j.train_n,) and j.D == 20 and j.mu == 0.0025
+                                           for j in fig5)
+    assert len(fig6) == 2 * 3 * 3 and {j.train_n for j in fig6} == {10, 100, 1000}
+    assert all(j.test_n == (*range(10, 101, 10), 1000) for j in fig6)
+    assert all(j.episodes == 5000 and j.max_iterations == 5000 and j.runs == 1000 and j.cap == 1000
+               for j in fig4 + fig5 + fig6)
+    for jobs in (fig4, fig5, fig6):
+        assert len({j.id for j in jobs}) == len(jobs)
+    # the identity ignores test_n: fig5's N=100, beta=0.05 policy is fig4's D=20, mu=0.0025 one, and fig6's
+    # policies trained on N=10 and 100 are fig5's
+    assert len({j.id for j in fig4} & {j.id for j in fig5}) == 2
+    assert len({j.id for j in fig6} & {j.id for j in fig5}) == 12
+
+
+def test_parse_set_types_ranges_and_the_train_token():
+    assert parse_set("train_n=10..40:10,100") == ("train_n", (10, 20, 30, 40, 100))
+    assert parse_set("beta=0.1, 0.05,0.1") == ("beta", (0.1, 0.05))
+    assert parse_set("test_n=train,1000") == ("test_n", ("train", 1000))
+    assert parse_set("algo=qlearning") == ("algo", ("qlearning",))
+    for bad in ("beta", "nope=1", "beta=", "beta=x", "episodes=1.5", "algo=dqn", "train_n=40..10", "mu=nan"):
+        with pytest.raises(ValueError, match="--set"):
+            parse_set(bad)
+    jobs = preset("tiny").with_settings(dict([parse_set("test_n=train,20")])).jobs()
+    assert [j.test_n for j in jobs] == [(10, 20), (20,), (10, 20), (20,)]
+
+
+def _check_outputs(outcome, out, jobs):
+    rows = _read(outcome.csv)
+    assert list(rows[0]) == CSV_COLUMNS
+    assert len(rows) == sum(len(j.test_n) for j in jobs)
+    assert [(r["job"], int(r["test_n"])) for r in rows] == [(j.id, n) for j in jobs for n in j.test_n]
+    assert sorted(p.name for p in (out / "jobs").iterdir()) == sorted(f"{j.id}.json" for j in jobs)
+    assert sorted(p.name for p in (out / "policies").iterdir()) == sorted(f"{j.id}.npz" for j in jobs)
+    return rows
+
+
+def test_tiny_on_a_local_cluster_then_a_rerun_skips_everything_and_a_lost_job_file_reruns_one(tmp_path):
+    out = tmp_path / "sweep"
+    sweep = preset("tiny")
+    jobs = sweep.jobs()
+    first = run_sweep(sweep, out, workers=2, progress=False)
+    assert (first.ran, first.skipped, first.failed) == (len(jobs), 0, [])
+    rows = _check_outputs(first, out, jobs)
+    assert first.figure == out / "tiny.png" and first.figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert first.report is None  # tiny is not one of the paper's figures
+    # a row is what the policy file gives under the same test protocol
+    row = rows[1]
+    policy = load_policy(out / row["policy"])
+    job = jobs[0]
+    again = evaluate(policy, job.task(int(row["test_n"])), runs=job.runs, max_iterations=job.cap,
+                     seed=job.test_seed)
+    assert float(row["mean"]) == again.mean and float(row["std"]) == again.std
+    assert policy.metadata["training"]["seed"] == job.seed and policy.task.n_agents == job.train_n
+
+    before = first.csv.read_bytes()
+    figure = first.figure.read_bytes()
+    second = run_sweep(sweep, out, workers=2, progress=False)
+    assert (second.ran, second.skipped) == (0, len(jobs))
+    assert second.csv.read_bytes() == before and second.figure.read_bytes() == figure
+
+    # as if the client died between writing a policy and its job file: only that job runs again, and it
+    # gives the same table and figures (timings aside)
+    (out / "jobs" / f"{jobs[2].id}.json").unlink()
+    third = run_sweep(sweep, out, workers=2, progress=False)
+    assert (third.ran, third.skipped) == (1, len(jobs) - 1)
+    assert _without_timings(_check_outputs(third, out, jobs)) == _without_timings(rows)
+    assert not [p for p in out.rglob("*.tmp")]
+
+
+def test_a_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path):
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    sweep = preset("tiny").with_settings({"episodes": (10000,), "max_iterations": (5000,), "mu": (0.0005,)})
+    jobs = sweep.jobs()
+    out = tmp_path / "sweep"
+    killed = []
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
+            Client(cluster) as watcher:
+        pids = watcher.run(os.getpid)
+
+        def kill_a_busy_worker():
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and not killed:
+                for address, keys in watcher.processing().items():
+                    if any(str(k).startswith("robotherd-job-") for k in keys) and address in pids:
+                        time.sleep(0.2)  # well into the job
+                        os.kill(pids[address], signal.SIGKILL)
+                        killed.append(address)
+                        return
+                time.sleep(0.02)
+
+        thread = threading.Thread(target=kill_a_busy_worker, daemon=True)
+        outcome = run_sweep(sweep, out, scheduler=cluster.scheduler_address, progress=False,
+                            on_start=lambda client: thread.start())
+        thread.join(5)
+    assert killed, "no worker was seen processing a job"
+    assert (outcome.ran, outcome.failed) == (len(jobs), [])
+    rows = _check_outputs(outcome, out, jobs)
+    assert len({(r["job"], r["test_n"]) for r in rows}) == len(rows)
+    for job in jobs:
+        record = json.loads((out / "jobs" / f"{job.id}.json").read_text())
+        assert sorted(record["evaluations"]) == sorted(str(n) for n in job.test_n)
+        load_policy(out / "policies" / f"{job.id}.npz")  # whole and valid
+
+
+def _fake_fig5_rows():
+    rows = []
+    for algo in ("qlearning", "sarsa"):
+        for beta, base in ((0.025, 300.0), (0.05, 200.0), (0.1, 190.0)):
+            for n in range(10, 101, 10):
+                job = Job(algo=algo, beta=beta, train_n=n, test_n=(n,))
+                rows.append({"job": job.id, **job.settings(), "test_n": n, "mean": base * (1.1 - n / 1000),
+                             "std": 50.0, "median": 100.0, "p90": 300.0, "success_rate": 1.0, "train_steps": 1,
+                             "train_seconds": 0.1, "eval_seconds": 0.01, "policy": "x.npz"})
+    return rows
+
+
+def test_report_says_holds_for_data_that_follow_the_paper_and_is_a_function_of_the_csv(tmp_path):
+    _write_csv(tmp_path / "fig5.csv", _fake_fig5_rows())
+    path = write_report(tmp_path)
+    text = path.read_text()
+    assert "## Fig. 5" in text and "## Fig. 4" not in text
+    cases = [line for line in text.splitlines() if line.startswith("   - ")]
+    assert len(cases) == 2 + 2 + 3 + 6 and all(": **holds**: " in line for line in cases)
+    assert "100.0 % of its 60000 test runs" in text
+    assert write_report(tmp_path).read_text() == text
+    # a reversed beta effect is caught
+    rows = _fake_fig5_rows()
+    for r in rows:
+        if r["beta"] == 0.025:
+            r["mean"] = 100.0
+    _write_csv(tmp_path / "fig5.csv", rows)
+    assert "higher at 0 of 5 N > 50" in write_report(tmp_path).read_text()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["nope"], "unknown preset 'nope'"),
+    (["tiny", "--set", "foo=1"], "unknown setting 'foo'"),
+    (["tiny", "--set", "beta=x"], "'x' is not a number"),
+    (["tiny", "--set", "beta"], "is not KEY=VALUES"),
+    (["tiny", "--set", "train_n=15"], "N=15"),
+    (["tiny", "--set", "runs=0"], "runs is 0"),
+    (["tiny", "--workers", "0"], "--workers"),
+])
+def test_bad_preset_or_set_is_one_line_and_exit_2(argv, message, capsys, tmp_path):
+    try:
+        code = cli.run(main, PROG, argv + ["--out", str(tmp_path)])
+    except SystemExit as exit_:  # argparse's own errors
+        code = exit_.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"{PROG}: error: ") and message in err and err.count("\n") == 1
+    assert not any(tmp_path.iterdir())
+
+
+def test_help_and_dry_run_from_the_shell():
+    done = subprocess.run([sys.executable, "-m", "robotherd.sweep", "--help"], capture_output=True, text=True)
+    assert done.returncode == 0 and "--set KEY=V1,V2" in done.stdout and "fig6" in done.stdout
+    done = subprocess.run([sys.executable, "-m", "robotherd.sweep", "fig6", "--dry-run"], capture_output=True,
+                          text=True)
+    assert done.returncode == 0 and done.stdout.splitlines()[-1] == "18 jobs, 198 rows"
