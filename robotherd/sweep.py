@@ -82,6 +82,8 @@ __all__ = ["CSV_COLUMNS", "PRESETS", "Job", "Sweep", "SweepOutcome", "main", "pa
 PROG = "python -m robotherd.sweep"
 ALGO_LABELS = {"qlearning": "Q-learning", "sarsa": "SARSA"}
 _FORMAT = "robotherd-sweep-job"
+SCHEDULER_TIMEOUT = 10.0
+"""Seconds to wait for a ``--scheduler`` to answer."""
 
 
 # ---------------------------------------------------------------- jobs and sweeps
@@ -566,10 +568,19 @@ def _run_on_dask(todo, out: Path, records: dict, scheduler, workers, bar: _Progr
                                host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR)
     failed = []
     try:
-        with Client(cluster if cluster is not None else scheduler) as client:
+        if cluster is None:
+            try:
+                client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+            except (OSError, TimeoutError, ValueError) as error:
+                raise ValueError(f"cannot reach the Dask scheduler at {scheduler!r} "
+                                 f"({type(error).__name__}: {error})") from None
+        else:
+            client = Client(cluster)
+        with client:
             # One worker compiles first, so the others load the kernels from numba's cache instead of all
             # compiling at once.
             client.submit(_warm_up, pure=False).result()
+            client.run(_warm_up, on_error="ignore")  # the rest load them now, not inside a timed job
             futures = {}
             for job, previous in todo:
                 futures[client.submit(run_job, job, key=f"robotherd-job-{job.id}")] = (job, previous)

@@ -102,6 +102,13 @@ def test_tiny_on_a_local_cluster_then_a_rerun_skips_everything_and_a_lost_job_fi
     assert _without_timings(_check_outputs(third, out, jobs)) == _without_timings(rows)
     assert not [p for p in out.rglob("*.tmp")]
 
+    # a wider test_n reruns every job for the union; a narrower one then skips them all
+    wider = run_sweep(sweep.with_settings({"test_n": (10, 20, 30)}), out, workers=2, progress=False)
+    assert (wider.ran, len(_read(wider.csv))) == (len(jobs), 3 * len(jobs))
+    assert _without_timings(_read(wider.csv))[1::3] == _without_timings(rows)[1::2]  # N=20: same table
+    narrower = run_sweep(sweep.with_settings({"test_n": (30,)}), out, workers=2, progress=False)
+    assert (narrower.ran, [r["test_n"] for r in _read(narrower.csv)]) == (0, ["30"] * len(jobs))
+
 
 def test_a_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path):
     import logging
@@ -180,6 +187,7 @@ def test_report_says_holds_for_data_that_follow_the_paper_and_is_a_function_of_t
     (["tiny", "--set", "train_n=15"], "N=15"),
     (["tiny", "--set", "runs=0"], "runs is 0"),
     (["tiny", "--workers", "0"], "--workers"),
+    (["tiny", "--scheduler", "nonsense"], "cannot reach the Dask scheduler at 'nonsense'"),
 ])
 def test_bad_preset_or_set_is_one_line_and_exit_2(argv, message, capsys, tmp_path):
     try:
