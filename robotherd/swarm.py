@@ -29,7 +29,7 @@ import numpy as np
 from robotherd.graph import EdgeRates, Graph
 from robotherd.sampling import binomial
 
-__all__ = ["mean_field_step", "step", "step_batch"]
+__all__ = ["mean_field_step", "mean_field_step_inplace", "step", "step_batch"]
 
 
 @numba.njit(cache=True)
@@ -61,6 +61,24 @@ def step_batch_inplace(counts, leaders, actions, move, stay, neighbours, conditi
     for b in range(counts.shape[0]):
         leaders[b] = step_inplace(counts[b], leaders[b], actions[b], move, stay, neighbours, conditional,
                                   log_complement, rng)
+
+
+@numba.njit(cache=True)
+def mean_field_step_inplace(fractions, leader, action, move, stay, neighbours, beta):
+    """One mean-field step (paper eq. 6) on ``fractions`` (M,) float64, in place; returns the leader's new vertex.
+
+    The same arithmetic in the same order as :func:`mean_field_step` (``S_u += b S_v``, then ``S_v -= b S_v`` per
+    neighbour, with ``S_v`` read once before), so both give bit-identical fractions.
+    """
+    if action != stay:
+        return move[leader, action]
+    out = fractions[leader]
+    for k in range(neighbours.shape[1]):
+        u = neighbours[leader, k]
+        if u >= 0:
+            fractions[u] += beta[leader, k] * out
+            fractions[leader] -= beta[leader, k] * out
+    return leader
 
 
 def step(

@@ -42,12 +42,14 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from robotherd.swarm import step_inplace
+from robotherd.sampling import binomial
+from robotherd.swarm import mean_field_step_inplace
 from robotherd.task import HerdingTask
 
 __all__ = [
     "ALGORITHMS",
     "EPSILON_DECAYS",
+    "MODELS",
     "TrainConfig",
     "TrainProgress",
     "TrainResult",
@@ -62,6 +64,11 @@ __all__ = [
 
 ALGORITHMS = ("sarsa", "qlearning")
 EPSILON_DECAYS = ("none", "linear", "exponential")
+MODELS = ("dtmc", "meanfield")
+MEANFIELD_HALF_TOLERANCE = 1e-9
+"""A mean-field ``D S_v`` within this of a half ``k + 1/2`` rounds up, as the exact value at the half does."""
+_SAMPLER_TABLE_N = 256
+_INDEX_TABLE_N = 1 << 16
 MAX_TABLE_BYTES = 2 * 1024**3
 _CHECKPOINT_FORMAT = "robotherd-checkpoint"
 
@@ -91,6 +98,9 @@ class TrainConfig:
         episodes: number of episodes (>= 1).
         max_iterations: iterations (TD steps) per episode at most (>= 1).
         seed: seed of the run's PCG64 generator (integer >= 0).
+        model: the dynamics trained on: ``"dtmc"``, the count-based chain with sampled repulsion (the paper's
+            training), or ``"meanfield"``, the deterministic mean-field limit (paper eq. 6; see the module
+            docstring for its discretization and termination).
     """
 
     algo: str = "sarsa"
@@ -102,10 +112,13 @@ class TrainConfig:
     episodes: int = 5000
     max_iterations: int = 5000
     seed: int = 0
+    model: str = "dtmc"
 
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo is {self.algo!r}; choose one of {', '.join(ALGORITHMS)}")
+        if self.model not in MODELS:
+            raise ValueError(f"model is {self.model!r}; choose one of {', '.join(MODELS)}")
         for name in ("alpha", "gamma", "epsilon"):
             value = getattr(self, name)
             if not _is_number(value) or not 0 <= value <= 1:
@@ -266,7 +279,7 @@ def _sq_error(counts, n, target_fractions):
     return total
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _is_terminal(counts, sq_error, exact, target_counts, mu):
     if exact:
         for v in range(counts.shape[0]):
@@ -276,7 +289,7 @@ def _is_terminal(counts, sq_error, exact, target_counts, mu):
     return sq_error / counts.shape[0] < mu
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _uniform_int(k, rng):
     """``floor(k U)`` for one ``U = rng.random()``: uniform on ``0..k-1`` to within 2^-53 per value, and four
     times cheaper than ``rng.integers`` in compiled code."""
@@ -327,66 +340,218 @@ def choose_action(row, epsilon, rng):
     return _greedy(row, rng), False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _td_update(q, s, a, target, alpha):
     q[s, a] += alpha * (target - q[s, a])
 
 
+@numba.njit(cache=True, inline="always")
+def _row_max(q, s):
+    """``(max, first index of the max, number of ties, bit mask of the tied actions)`` of row ``s`` of ``q``."""
+    n_actions = q.shape[1]
+    best = q[s, 0]
+    first = 0
+    for b in range(1, n_actions):
+        value = q[s, b]
+        if value > best:
+            best = value
+            first = b
+    ties = 0
+    mask = 0
+    for b in range(first, n_actions):
+        tied = q[s, b] == best
+        ties += tied
+        mask |= np.int64(tied) << b
+    return best, first, ties, mask
+
+
+@numba.njit(cache=True, inline="always")
+def _choose(x, epsilon, n_actions, first, ties, mask):
+    """Epsilon-greedy action from a row's :func:`_row_max` and one uniform ``x`` (drawn when epsilon > 0 or there
+    is a tie, else unused).
+
+    ``x < epsilon`` explores with action ``floor(A x / epsilon)``; otherwise the greedy action, a tie broken by the
+    ``floor(ties (x - epsilon) / (1 - epsilon))``-th tied action. Given its branch each scaled ``x`` is uniform on
+    [0, 1), so the law is the usual one (to within 2^-53 per value) and one uniform serves both choices.
+    """
+    if x < epsilon:
+        return min(np.int64(x / epsilon * n_actions), n_actions - 1)
+    if ties == 1:
+        return first
+    pick = min(np.int64((x - epsilon) / (1.0 - epsilon) * ties), ties - 1)
+    for b in range(first, n_actions):
+        if (mask >> b) & 1:
+            if pick == 0:
+                return b
+            pick -= 1
+    return first
+
+
+@numba.njit(cache=True, inline="always")
+def _observe_counts(counts, n, D, f_table, sq_table, target_fractions):
+    """``(F index, sum_v (n_v/N - T_v)^2)`` of ``counts``: from per-vertex tables when N is small, else the same
+    quantities in arithmetic (bit-identical: the tables hold these very expressions)."""
+    m = counts.shape[0]
+    index = 0
+    sq = 0.0
+    if f_table.shape[1] > 0:
+        for v in range(m):
+            c = counts[v]
+            index += f_table[v, c]
+            sq += sq_table[v, c]
+        return index, sq
+    den = 2 * n
+    inv = 1.0 / den
+    for v in range(m):
+        c = counts[v]
+        num = 2 * D * c + n
+        f = np.int64(num * inv)  # floor(num / den) to within one; corrected exactly in integers
+        if f * den > num:
+            f -= 1
+        elif (f + 1) * den <= num:
+            f += 1
+        index = index * (D + 1) + f
+        d = c / n - target_fractions[v]
+        sq += d * d
+    return index, sq
+
+
+@numba.njit(cache=True, inline="always")
+def _observe_fractions(fractions, D, target_fractions):
+    """``(F index, sum_v (S_v - T_v)^2)`` of mean-field fractions, ``F_v = floor(D S_v + 1/2 + tol)`` in 0..D."""
+    index = 0
+    sq = 0.0
+    for v in range(fractions.shape[0]):
+        x = fractions[v]
+        f = np.int64(np.floor(D * x + (0.5 + MEANFIELD_HALF_TOLERANCE)))
+        f = min(max(f, 0), D)
+        index = index * (D + 1) + f
+        d = x - target_fractions[v]
+        sq += d * d
+    return index, sq
+
+
+@numba.njit(cache=True, inline="always")
+def _fractions_terminal(fractions, n, sq, exact, target_counts, mu):
+    """Mean-field termination: ``MSE < mu``, or for an exact target ``|N S_v - N T_v| < 1/2`` at every vertex
+    (the nearest counts are the target's)."""
+    if exact:
+        for v in range(fractions.shape[0]):
+            if not abs(n * fractions[v] - target_counts[v]) < 0.5:
+                return False
+        return True
+    return sq / fractions.shape[0] < mu
+
+
 @numba.njit(cache=True)
-def _train_chunk(q, sarsa, alpha, gamma, epsilons, first, step_budget, max_iterations, initial, exact,
-                 target_counts, target_fractions, mu, D, move, stay, neighbours, conditional, log_complement, rng,
-                 lengths):
+def _train_chunk(q, sarsa, meanfield, alpha, gamma, epsilons, first, step_budget, max_iterations, initial, exact,
+                 target_counts, target_fractions, mu, D, move, stay, neighbours, conditional, log_complement, beta,
+                 f_table, sq_table, p_index, cdf, cdf_start, cdf_stop, rng, lengths):
     """Run episodes ``first, first+1, ...`` until all are done or ``step_budget`` steps were spent (checked
-    between episodes only); returns ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length."""
+    between episodes only); returns ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length.
+
+    ``meanfield`` selects the mean-field dynamics on fractions instead of the sampled chain on counts."""
     m = initial.shape[0]
+    n_actions = q.shape[1]
+    n_neighbours = neighbours.shape[1]
+    n_tab = cdf_start.shape[1] - 1
     n = 0
     for v in range(m):
         n += initial[v]
     counts = np.empty(m, dtype=np.int64)
+    fractions = np.empty(m, dtype=np.float64)
+    initial_fractions = np.empty(m, dtype=np.float64)
+    for v in range(m):
+        initial_fractions[v] = initial[v] / n
+    if meanfield:
+        f_start, sq_start = _observe_fractions(initial_fractions, D, target_fractions)
+        done_start = _fractions_terminal(initial_fractions, n, sq_start, exact, target_counts, mu)
+    else:
+        counts[:] = initial
+        f_start, sq_start = _observe_counts(counts, n, D, f_table, sq_table, target_fractions)
+        done_start = _is_terminal(counts, sq_start, exact, target_counts, mu)
     steps = 0
     e = first
     n_episodes = epsilons.shape[0]
     while e < n_episodes and steps < step_budget:
         epsilon = epsilons[e]
-        counts[:] = initial
         leader = _uniform_int(m, rng)
-        f_index = _f_index(counts, D, n)
-        sq = _sq_error(counts, n, target_fractions)
-        if _is_terminal(counts, sq, exact, target_counts, mu):
+        if done_start:
             lengths[e] = 0
             e += 1
             continue
+        if meanfield:
+            fractions[:] = initial_fractions
+        else:
+            counts[:] = initial
+        f_index = f_start
+        sq = sq_start
         s = f_index * m + leader
-        a, _ = choose_action(q[s], epsilon, rng)
+        best, first_best, ties, mask = _row_max(q, s)
+        x = rng.random() if epsilon > 0.0 or ties > 1 else 1.0
+        a = _choose(x, epsilon, n_actions, first_best, ties, mask)
         k = 0
         while True:
-            leader = step_inplace(counts, leader, a, move, stay, neighbours, conditional, log_complement, rng)
             done = False
-            if a == stay:  # only a Stay changes the counts, hence F, the reward and termination
-                f_index = _f_index(counts, D, n)
-                sq = _sq_error(counts, n, target_fractions)
-                done = _is_terminal(counts, sq, exact, target_counts, mu)
+            if a == stay:  # only a Stay changes the swarm, hence F, the reward and termination
+                if meanfield:
+                    mean_field_step_inplace(fractions, leader, a, move, stay, neighbours, beta)
+                    f_index, sq = _observe_fractions(fractions, D, target_fractions)
+                    done = _fractions_terminal(fractions, n, sq, exact, target_counts, mu)
+                else:
+                    # robotherd.swarm.repel (sequential binomials), with draws of at most n_tab trials by
+                    # inversion of tabulated CDFs; written out here, as helpers taking arrays would cost
+                    # reference counting on every step
+                    remaining = counts[leader]
+                    for j in range(n_neighbours):
+                        u = neighbours[leader, j]
+                        if u < 0 or remaining == 0:
+                            break
+                        if remaining <= n_tab:
+                            p = p_index[leader, j]
+                            i = cdf_start[p, remaining]
+                            last = cdf_stop[p, remaining] - 1
+                            x = rng.random()
+                            while i < last and x >= cdf[i]:
+                                i += 1
+                            moved = i - cdf_start[p, remaining]
+                        else:
+                            moved = binomial(remaining, conditional[leader, j], log_complement[leader, j], rng)
+                        counts[u] += moved
+                        remaining -= moved
+                    counts[leader] = remaining
+                    f_index, sq = _observe_counts(counts, n, D, f_table, sq_table, target_fractions)
+                    if exact:
+                        done = True
+                        for v in range(m):
+                            if counts[v] != target_counts[v]:
+                                done = False
+                                break
+                    else:
+                        done = sq / m < mu
+            else:
+                leader = move[leader, a]
             reward = -sq
             s2 = f_index * m + leader
             k += 1
             if done:
                 _td_update(q, s, a, reward, alpha)
                 break
+            best, first_best, ties, mask = _row_max(q, s2)
             if sarsa:
-                a2, _ = choose_action(q[s2], epsilon, rng)
+                x = rng.random() if epsilon > 0.0 or ties > 1 else 1.0
+                a2 = _choose(x, epsilon, n_actions, first_best, ties, mask)
                 _td_update(q, s, a, reward + gamma * q[s2, a2], alpha)
                 if k >= max_iterations:
                     break
             else:
-                row = q[s2]
-                best = row[0]
-                for b in range(1, row.shape[0]):
-                    if row[b] > best:
-                        best = row[b]
                 _td_update(q, s, a, reward + gamma * best, alpha)
                 if k >= max_iterations:
                     break
-                a2, _ = choose_action(q[s2], epsilon, rng)
+                if s2 == s:  # the update changed the row the next action is chosen from
+                    best, first_best, ties, mask = _row_max(q, s2)
+                x = rng.random() if epsilon > 0.0 or ties > 1 else 1.0
+                a2 = _choose(x, epsilon, n_actions, first_best, ties, mask)
             s = s2
             a = a2
         lengths[e] = k
@@ -404,6 +569,97 @@ def _kernel_args(task: HerdingTask):
             task.target_fractions.astype(np.float64), float(task.mu), int(task.D), task.graph.move,
             int(task.graph.stay), task.rates.neighbours, task.rates.conditional,
             task.rates.log_complement)
+
+
+@numba.njit(cache=True)
+def _index_tables(m, n, D, target_fractions):
+    """Per-vertex tables over counts 0..N: ``F(c) (D+1)^(M-1-v)`` and ``(c/N - T_v)^2``."""
+    f_table = np.empty((m, n + 1), dtype=np.int64)
+    sq_table = np.empty((m, n + 1), dtype=np.float64)
+    for v in range(m):
+        weight = 1
+        for _ in range(m - 1 - v):
+            weight *= D + 1
+        for c in range(n + 1):
+            f_table[v, c] = (2 * D * c + n) // (2 * n) * weight
+            d = c / n - target_fractions[v]
+            sq_table[v, c] = d * d
+    return f_table, sq_table
+
+
+@numba.njit(cache=True)
+def _binomial_cdfs(probabilities, n_max):
+    """CDFs of Bin(n, p) for each p and n = 0..n_max, concatenated: entries x = 0..L-1 with L the first x + 1 at
+    which the CDF reaches 1 - 2^-53 (the tail beyond, < 2^-53, goes to the last entry) or n + 1.
+
+    The pmf is the usual product recursion from the mode in long-double-free float64, each n's pmf normalized by
+    its (compensated) sum: relative error about 1e-15 per entry.
+    """
+    n_p = probabilities.shape[0]
+    start = np.zeros((n_p, n_max + 1), dtype=np.int64)
+    stop = np.zeros((n_p, n_max + 1), dtype=np.int64)
+    chunks = []
+    total = 0
+    for i in range(n_p):
+        p = probabilities[i]
+        for n in range(n_max + 1):
+            pmf = np.empty(n + 1)
+            mode = min(np.int64((n + 1) * p), n)
+            pmf[mode] = 1.0
+            r = p / (1.0 - p)
+            for x in range(mode + 1, n + 1):
+                pmf[x] = pmf[x - 1] * ((n - x + 1) * r) / x
+            for x in range(mode - 1, -1, -1):
+                pmf[x] = pmf[x + 1] * (x + 1) / ((n - x) * r)
+            norm = 0.0
+            comp = 0.0
+            for x in range(n + 1):  # Neumaier summation
+                t = norm + pmf[x]
+                if abs(norm) >= abs(pmf[x]):
+                    comp += (norm - t) + pmf[x]
+                else:
+                    comp += (pmf[x] - t) + norm
+                norm = t
+            norm += comp
+            cdf = np.empty(n + 1)
+            acc = 0.0
+            comp = 0.0
+            length = n + 1
+            for x in range(n + 1):
+                y = pmf[x] / norm - comp
+                t = acc + y
+                comp = (t - acc) - y
+                acc = t
+                cdf[x] = acc
+                if acc >= 1.0 - 2.0**-53:
+                    length = x + 1
+                    break
+            chunks.append(cdf[:length].copy())
+            start[i, n] = total
+            total += length
+            stop[i, n] = total
+    flat = np.empty(total)
+    for j in range(len(chunks)):
+        i = j // (n_max + 1)
+        n = j % (n_max + 1)
+        flat[start[i, n]:stop[i, n]] = chunks[j]
+    return flat, start, stop
+
+
+def _train_args(task: HerdingTask, model: str):
+    """The task's arrays for :func:`_train_chunk`: :func:`_kernel_args` plus beta and the lookup tables."""
+    base = _kernel_args(task)
+    m, n = task.n_vertices, task.n_agents
+    if model == "dtmc" and n <= _INDEX_TABLE_N:
+        f_table, sq_table = _index_tables(m, n, int(task.D), task.target_fractions.astype(np.float64))
+    else:
+        f_table, sq_table = np.zeros((m, 0), np.int64), np.zeros((m, 0))
+    conditional = task.rates.conditional
+    probabilities, inverse = np.unique(conditional, return_inverse=True)
+    p_index = inverse.reshape(conditional.shape).astype(np.int64)
+    n_tab = min(n, _SAMPLER_TABLE_N) if model == "dtmc" else 0
+    cdf, cdf_start, cdf_stop = _binomial_cdfs(probabilities.astype(np.float64), n_tab)
+    return base + (task.rates.beta, f_table, sq_table, p_index, cdf, cdf_start, cdf_stop)
 
 
 def new_state(task: HerdingTask, config: TrainConfig) -> TrainState:
@@ -451,14 +707,17 @@ def train(
     rng = np.random.default_rng()
     rng.bit_generator.state = state.rng_state
     epsilons = config.epsilons()
-    args = _kernel_args(task)
+    if task.graph.n_actions > 62:
+        raise ValueError(f"the graph has {task.graph.n_actions} actions; the trainer handles at most 62")
+    args = _train_args(task, config.model)
     sarsa = config.algo == "sarsa"
+    meanfield = config.model == "meanfield"
     episode, steps, seconds = state.episode, state.steps, state.seconds
     budget = 50_000
     finished = episode >= config.episodes
     while not finished:
         start = time.perf_counter()
-        episode, done = _train_chunk(q, sarsa, float(config.alpha), float(config.gamma), epsilons, episode, budget,
+        episode, done = _train_chunk(q, sarsa, meanfield, float(config.alpha), float(config.gamma), epsilons, episode, budget,
                                      config.max_iterations, *args, rng, lengths)
         elapsed = time.perf_counter() - start
         steps += int(done)
@@ -537,6 +796,8 @@ def load_checkpoint(path: str | Path, task: HerdingTask, config: TrainConfig) ->
         raise ValueError(f"checkpoint {str(path)!r} is unreadable ({type(error).__name__}: {error})") from None
     if not isinstance(meta, dict) or meta.get("format") != _CHECKPOINT_FORMAT:
         raise ValueError(f"{str(path)!r} is not a robotherd training checkpoint")
+    if isinstance(meta.get("config"), dict):
+        meta["config"].setdefault("model", "dtmc")  # checkpoints from before the model option
     for what, saved, now in (("task", meta.get("task"), task.to_dict()), ("config", meta.get("config"),
                                                                           config.to_dict())):
         if saved != json.loads(json.dumps(now)):

@@ -2,6 +2,9 @@
 
 ``python -m robotherd.train --algo sarsa --agents 100 --beta 0.1 --D 10 --mu 0.0025 --out policies/x.npz``
 
+``--model meanfield`` trains on the deterministic mean-field model instead of the DTMC (the policy file records
+``model`` in its training settings); the policy is still for the count-based chain and evaluates on it.
+
 A progress line on stderr (episodes, mean length of the last 100 episodes, steps/s) updates twice a second.
 SIGINT (Ctrl-C) or SIGTERM stops at the next episode boundary, writes ``x.checkpoint.npz`` next to ``--out`` and
 exits with status 128 + the signal number (130, 143) and no traceback; the same command with ``--resume``
@@ -21,7 +24,7 @@ from pathlib import Path
 from robotherd import cli
 from robotherd.graph import grid
 from robotherd.policy import save_policy
-from robotherd.tabular import (ALGORITHMS, EPSILON_DECAYS, TrainConfig, TrainProgress, checkpoint_path,
+from robotherd.tabular import (ALGORITHMS, EPSILON_DECAYS, MODELS, TrainConfig, TrainProgress, checkpoint_path,
                                load_checkpoint, save_checkpoint, train)
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
@@ -48,6 +51,9 @@ def _parser() -> cli.ArgumentParser:
                "143; rerun the same command with --resume to continue it exactly. Bad values exit with status 2.",
     )
     p.add_argument("--algo", choices=ALGORITHMS, required=True, help="the TD update rule")
+    p.add_argument("--model", choices=MODELS, default=_DEFAULTS.model,
+                   help="dynamics to train on: dtmc, the count-based chain with sampled repulsion, or meanfield, "
+                        "its deterministic mean-field limit (paper eq. 6) on the fractions")
     p.add_argument("--agents", type=cli.positive_int, default=100, metavar="N", help="number of followers N")
     p.add_argument("--beta", type=cli.positive_float, default=0.1,
                    help="repulsion rate per edge (probability per step a follower moves to each neighbour)")
@@ -129,7 +135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     task = HerdingTask(grid(*args.grid), args.beta, args.agents, tuple(args.initial), tuple(args.target), args.D,
                        args.mu, args.exact)
     config = TrainConfig(args.algo, args.alpha, args.gamma, args.epsilon, args.epsilon_decay, args.epsilon_min,
-                         args.episodes, args.max_iterations, args.seed)
+                         args.episodes, args.max_iterations, args.seed, args.model)
     checkpoint = checkpoint_path(args.out)
     state = load_checkpoint(checkpoint, task, config) if args.resume else None
     line = _ProgressLine(not args.quiet)
