@@ -39,8 +39,8 @@ def main() -> int:
     train = sum(jobs.values())
     test = sum(float(r["eval_seconds"]) for r in rows)
     steps = sum(int(r["train_steps"]) for r in {r["job"]: r for r in rows}.values())
-    print(f"{args.preset}: {len(jobs)} jobs, {len(rows)} rows in {wall:.1f} s wall = {60 * len(jobs) / wall:.1f} jobs/min "
-          f"on {os.cpu_count()} CPUs; inside the jobs: training {train:.1f} s ({steps / 1e6:.0f} M steps), "
+    print(f"{args.preset}: {len(jobs)} jobs, {len(rows)} rows in {wall:.1f} s wall = "
+          f"{60 * len(jobs) / wall:.1f} jobs/min on {os.cpu_count()} CPUs; inside the jobs: training {train:.1f} s ({steps / 1e6:.0f} M steps), "
           f"tests {test:.1f} s (summed over workers)")
     print(json.dumps({"preset": args.preset, "jobs": len(jobs), "rows": len(rows), "wall_s": round(wall, 2),
                       "jobs_per_minute": round(60 * len(jobs) / wall, 1), "train_s": round(train, 2),

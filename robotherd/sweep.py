@@ -46,6 +46,10 @@ job file. A job counts as finished when its job file exists and covers the reque
 sweep skips finished jobs, a job killed half-way leaves no file (or only a policy, which it rewrites), and the
 CSV is rebuilt from the job files in the sweep's fixed job order: a rerun leaves it byte-identical.
 
+A job's identity leaves ``test_n`` out, so sweeps that share an output folder share policies: fig. 5's
+N=100, beta=0.05 policy is fig. 4's D=20, mu=0.0025 one, and fig. 6's policies trained on N=10 and 100 are
+fig. 5's. Figures and report pool rows that differ only in settings they do not show (several seeds).
+
 Execution: a ``dask.distributed`` client, by default on a ``LocalCluster`` on the loopback interface with one
 single-threaded worker process per CPU (the compiled training holds the GIL, so threads would not help); with
 ``scheduler`` on an existing cluster. Before the jobs, one worker compiles the numba kernels (and fills their
@@ -57,11 +61,11 @@ Command line: ``python -m robotherd.sweep PRESET [--set KEY=V1,V2,...] [--out DI
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import hashlib
 import io
+import itertools
 import json
 import math
 import os
@@ -76,8 +80,8 @@ from robotherd import cli
 from robotherd.tabular import ALGORITHMS, EPSILON_DECAYS, TrainConfig
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
-__all__ = ["CSV_COLUMNS", "PRESETS", "Job", "Sweep", "SweepOutcome", "main", "parse_set", "preset", "run_job",
-           "run_sweep", "write_figure", "write_report"]
+__all__ = ["CSV_COLUMNS", "PRESETS", "TRAIN", "Job", "Sweep", "SweepOutcome", "main", "parse_set", "preset",
+           "read_csv", "run_job", "run_sweep", "write_figure", "write_report"]
 
 PROG = "python -m robotherd.sweep"
 ALGO_LABELS = {"qlearning": "Q-learning", "sarsa": "SARSA"}
@@ -487,7 +491,7 @@ class _ProgressBar:
 
 
 def _clock(seconds: float) -> str:
-    seconds = int(round(seconds))
+    seconds = round(seconds)
     return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}" if seconds >= 3600 \
         else f"{seconds // 60}:{seconds % 60:02d}"
 
@@ -635,6 +639,9 @@ def write_figure(rows: Sequence[dict], path: str | Path, kind: str) -> Path:
     * ``fig5``: mean iterations vs N (tested on the training N), one line per beta in the top row, then one
       row per beta with its +-1 std band.
     * ``fig6``: mean iterations vs tested N (log x), one row per beta, one line per training N with its band.
+
+    Rows that differ only in settings the figure does not show (several seeds, say) are pooled: the mean and
+    std of all their test runs together. The PNG is quantized to 128 colours to stay small.
     """
     import matplotlib
 
@@ -747,7 +754,7 @@ def _fig4_checks(rows, fig5):
     for a in algos:
         for d in ds:
             m = [t[a, d, mu]["mean"] for mu in mus if (a, d, mu) in t]
-            down = sum(y < x for x, y in zip(m, m[1:]))
+            down = sum(y < x for x, y in itertools.pairwise(m))
             checks.append((claim, f"{ALGO_LABELS[a]}, D={d}", _verdict(down, len(m) - 1),
                            "mean " + " > ".join(_f(x) for x in m) if down == len(m) - 1 else
                            "mean " + " -> ".join(_f(x) for x in m) + f" ({down} of {len(m) - 1} steps down)"))
@@ -765,7 +772,7 @@ def _fig4_checks(rows, fig5):
     for a in algos:
         for d in ds:
             s = [t[a, d, mu]["std"] for mu in mus if (a, d, mu) in t]
-            ok = sum(y <= x * (1 + TOLERANCE) for x, y in zip(s, s[1:]))
+            ok = sum(y <= x * (1 + TOLERANCE) for x, y in itertools.pairwise(s))
             exception = a == "sarsa" and d == 20
             checks.append((claim, f"{ALGO_LABELS[a]}, D={d}" + (" (the paper's exception)" if exception else ""),
                            _verdict(ok, len(s) - 1), "std " + " -> ".join(_f(x) for x in s)))
@@ -798,8 +805,8 @@ def _fig5_checks(rows):
             m05 = sum(x for _, x, _ in pairs) / len(pairs)
             m10 = sum(y for _, _, y in pairs) / len(pairs)
             checks.append((claim, ALGO_LABELS[a], _verdict(hits, len(pairs)),
-                           f"within {TOLERANCE:.0%} at {hits} of {len(pairs)} N; averages over N: beta=0.05 "
-                           f"{_f(m05)}, beta=0.1 {_f(m10)}"))
+                           (f"within {TOLERANCE:.0%} at {hits} of {len(pairs)} N; averages over N: beta=0.05 "
+                            f"{_f(m05)}, beta=0.1 {_f(m10)}")))
     if {0.025, 0.05} <= set(betas):
         claim = "lowering beta from 0.05 to 0.025 raises the mean, evident for N > 50"
         for a in algos:
@@ -898,22 +905,23 @@ def write_report(results: str | Path) -> Path:
     ``fig4.csv``, ``fig5.csv`` and ``fig6.csv`` in ``results`` (those present), with the numbers.
 
     A verdict is "holds" when every case of a claim agrees, "partly" when at least half do, else "does not
-    hold". "About the same" / "not significantly" means within :data:`TOLERANCE` (relative). The text is a
-    function of the CSVs alone, so rewriting it from the same CSVs gives the same bytes.
+    hold". Rows that differ only in unnamed settings (seeds) are pooled as in :func:`write_figure`. "About the
+    same" / "not significantly" means within :data:`TOLERANCE` (relative). The text is a function of the CSVs
+    alone, so rewriting it from the same CSVs gives the same bytes.
     """
     results = Path(results)
     data = {name: read_csv(results / f"{name}.csv") for name in _REPORTED if (results / f"{name}.csv").is_file()}
     data = {k: v for k, v in data.items() if v}
     lines = ["# The paper's simulation study (section 3, figs. 4-6), reproduced", "",
-             "Written by `python -m robotherd.sweep` from the CSVs beside it; each row is one policy trained "
+             ("Written by `python -m robotherd.sweep` from the CSVs beside it; each row is one policy trained "
              "with the listed settings and tested with 1000 runs (capped at 1000 iterations) from the paper's "
              "initial fractions (0.4, 0.1, 0.1, 0.4) to MSE < mu of (0.1, 0.4, 0.4, 0.1), the leader starting "
              "at a uniformly random cell. A run that does not converge counts as 1000 iterations, so where the "
-             "success rate is below 100 % the mean is a lower bound and the std is squeezed.", "",
-             f"Verdicts: **holds** when every case agrees, **partly** when at least half do, **does not hold** "
+             "success rate is below 100 % the mean is a lower bound and the std is squeezed."), "",
+             (f"Verdicts: **holds** when every case agrees, **partly** when at least half do, **does not hold** "
              f"otherwise; \"about the same\" and \"not significantly\" mean within {TOLERANCE:.0%} of each other. "
              "One training seed per setting, as in the paper: one policy's quality varies from seed to seed, so "
-             "small differences between neighbouring points are noise.", ""]
+             "small differences between neighbouring points are noise."), ""]
     for name, rows in data.items():
         first = rows[0]
         lines.append(f"Settings of {name}: " + ", ".join(f"{k}={first[k]}" for k in

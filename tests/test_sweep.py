@@ -201,8 +201,8 @@ def test_bad_preset_or_set_is_one_line_and_exit_2(argv, message, capsys, tmp_pat
 
 
 def test_help_and_dry_run_from_the_shell():
-    done = subprocess.run([sys.executable, "-m", "robotherd.sweep", "--help"], capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-m", "robotherd.sweep", "--help"], capture_output=True, text=True, check=False)
     assert done.returncode == 0 and "--set KEY=V1,V2" in done.stdout and "fig6" in done.stdout
     done = subprocess.run([sys.executable, "-m", "robotherd.sweep", "fig6", "--dry-run"], capture_output=True,
-                          text=True)
+                          text=True, check=False)
     assert done.returncode == 0 and done.stdout.splitlines()[-1] == "18 jobs, 198 rows"
