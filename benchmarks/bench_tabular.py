@@ -1,8 +1,14 @@
 """Training speed: the compiled loop at N=100 and N=10^6 versus a plain Python Q-learning loop over the env.
 
 Run: ``.venv/bin/python benchmarks/bench_tabular.py`` (one core; about a minute).
+
+``--meanfield``: training on the mean-field model against training on the DTMC (paper settings, beta=0.1,
+mu=0.0025, D=10 and 20, both algorithms, seeds 0-4), each policy evaluated on the DTMC at N=10, 100, 1000
+(1000 greedy runs, at most 1000 iterations); prints the medians over seeds as a markdown table (about a minute).
 """
 
+import argparse
+import statistics
 import subprocess
 import sys
 import time
@@ -11,6 +17,8 @@ import gymnasium as gym
 import numpy as np
 
 import robotherd
+from robotherd.evaluate import evaluate
+from robotherd.policy import Policy
 from robotherd.tabular import TrainConfig, train
 from robotherd.task import HerdingTask
 
@@ -49,7 +57,46 @@ def paper_run_wall() -> float:
     return time.perf_counter() - start
 
 
+def meanfield_comparison(seeds=range(5), sizes=(10, 100, 1000)) -> None:
+    """Median over seeds of training time, TD steps, mean training-episode length and DTMC evaluation figures."""
+    train(HerdingTask(), TrainConfig(episodes=10))  # load the cached compiled code
+    train(HerdingTask(), TrainConfig(episodes=10, model="meanfield"))
+    rows = []
+    for algo in ("sarsa", "qlearning"):
+        for d in (10, 20):
+            # the mean field does not depend on N (MSE target): one policy, trained with the paper's N=100 task
+            runs = [("meanfield", 100)] + [("dtmc", n) for n in sizes]
+            for model, train_n in runs:
+                figures = []
+                for seed in seeds:
+                    task = HerdingTask(n_agents=train_n, beta=0.1, D=d, mu=0.0025)
+                    result = train(task, TrainConfig(algo=algo, seed=seed, model=model))
+                    evals = {}
+                    for n in sizes if model == "meanfield" else (train_n,):
+                        ev = evaluate(Policy(result.q, task), HerdingTask(n_agents=n, beta=0.1, D=d, mu=0.0025),
+                                      runs=1000, max_iterations=1000, seed=0)
+                        evals[n] = (ev.mean, ev.success_rate)
+                    figures.append((result.seconds, result.steps, float(result.lengths.mean()), evals))
+                med = statistics.median
+                for n in (sizes if model == "meanfield" else (train_n,)):
+                    rows.append((algo, d, model, train_n, n, med(f[0] for f in figures), med(f[1] for f in figures),
+                                 med(f[2] for f in figures), med(f[3][n][0] for f in figures),
+                                 med(f[3][n][1] for f in figures)))
+    print("| algo | D | trained on | eval N | train ms | TD steps | mean train episode | eval mean | success |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for algo, d, model, train_n, n, sec, steps, length, mean, success in sorted(
+            rows, key=lambda r: (r[0], r[1], r[4], r[2] != "meanfield")):
+        where = "mean field" if model == "meanfield" else f"DTMC N={train_n}"
+        print(f"| {algo} | {d} | {where} | {n} | {sec * 1e3:.1f} | {steps:,.0f} | {length:.1f} | {mean:.1f} | "
+              f"{100 * success:.1f}% |")
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--meanfield", action="store_true", help="the mean-field versus DTMC training comparison")
+    if parser.parse_args().meanfield:
+        meanfield_comparison()
+        return
     rates = {}
     for n in (100, 10**6):
         for algo in ("sarsa", "qlearning"):

@@ -19,14 +19,29 @@ bootstraps as usual.
 
 Episodes and randomness
     Every episode starts from the task's initial counts with the leader at a vertex drawn uniformly
-    (``rng.integers(M)``). Actions are epsilon-greedy: one uniform ``X = rng.random()`` per choice when epsilon > 0;
-    ``X < epsilon`` picks one of the A actions uniformly, otherwise the greedy action, ties broken uniformly by
-    ``rng.integers(ties)``. The repulsion draws come from the same generator (:mod:`robotherd.swarm`). Epsilon is
-    fixed per episode by the schedule (:meth:`TrainConfig.epsilons`).
+    (``floor(M U)``, one uniform). Actions are epsilon-greedy with one uniform ``X`` per choice (drawn when
+    epsilon > 0 or the greedy action is tied): ``X < epsilon`` picks action ``floor(A X / epsilon)``, otherwise the
+    greedy action, ties broken by the ``floor(ties (X - epsilon) / (1 - epsilon))``-th tied action; given its branch
+    each scaled ``X`` is uniform, so this is the usual rule. Epsilon is fixed per episode by the schedule
+    (:meth:`TrainConfig.epsilons`). The repulsion is the exact sequential-binomial multinomial of
+    :mod:`robotherd.swarm`; binomials of at most 256 trials are drawn by inverting a tabulated float64 CDF (one
+    uniform, no arithmetic; entries within about 2e-15 of the exact CDF, the tail beyond 1 - 2^-53 merged into the
+    last entry), larger ones by :func:`robotherd.sampling.binomial`.
 
     One ``numpy.random.Generator`` (PCG64 from ``seed``) drives everything, and the compiled loop only stops at
     episode boundaries, so a run split into chunks, or interrupted and resumed from a :class:`TrainState` (which
     keeps the generator's state), ends with exactly the same table as one uninterrupted run.
+
+Mean-field model (``TrainConfig(model="meanfield")``, paper eq. 6 and its conclusion)
+    The fractions evolve deterministically: on Stay at ``v``, ``S_u += beta_(v,u) S_v`` for each neighbour and
+    ``S_v`` loses the same (:func:`robotherd.swarm.mean_field_step_inplace`); moves change no fraction. Only leader
+    starts, exploration and ties are random. The state is discretized as on the DTMC, ``F_v = floor(D S_v + 1/2)``,
+    computed as ``floor(D S_v + 1/2 + 1e-9)`` (:data:`MEANFIELD_HALF_TOLERANCE`): a float that is a rounding error
+    below a half (``D S_v = 3.4999999999999996`` for the real 3.5) rounds up, as the exact value does. Reward
+    ``-sum_v (S_v - T_v)^2``; termination ``MSE < mu``. An exact target is never met exactly by the mean field
+    (it approaches it geometrically), so for ``exact`` tasks an episode ends when every ``N S_v`` is within 1/2 of
+    the target count ``N T_v``, i.e. when the nearest counts to ``N S`` are the target's. The trained table is for
+    the count-based chain and is evaluated on it (:mod:`robotherd.evaluate`).
 """
 
 from __future__ import annotations

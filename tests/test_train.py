@@ -77,3 +77,16 @@ def test_help_explains_the_options():
     text = _train("--help").stdout
     for option in ("--algo", "--mu", "--exact", "--resume", "--json", "--epsilon-decay", "SIGTERM"):
         assert option in text
+
+
+def test_meanfield_model(tmp_path):
+    out = tmp_path / "mf.npz"
+    done = _train("--algo", "qlearning", "--model", "meanfield", "--episodes", "200", "--out", str(out), "--json",
+                  "--quiet")
+    assert done.returncode == 0, done.stderr
+    policy = load_policy(out)
+    assert policy.metadata["training"]["model"] == "meanfield"
+    assert load_policy(out).metadata["training"]["steps"] == json.loads(done.stdout.splitlines()[-1])["steps"]
+    bad = _train("--algo", "qlearning", "--model", "ode", "--out", str(tmp_path / "x.npz"))
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "'ode'" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
