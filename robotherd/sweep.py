@@ -23,6 +23,7 @@ setting            meaning (default)
 ``epsilon``        exploration probability; 0.1
 ``epsilon_decay``  ``none``, ``linear`` or ``exponential`` (to ``epsilon_min``); none
 ``epsilon_min``    last episode's epsilon when decaying; 0.01
+``model``          dynamics trained on: ``dtmc`` (count chain) or ``meanfield`` (eq. 6); tests use the chain
 ``runs``           test runs per tested N; 1000
 ``cap``            iterations per test run at most; 1000
 ``test_seed``      seed of the test runs; 0
@@ -77,7 +78,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from robotherd import cli
-from robotherd.tabular import ALGORITHMS, EPSILON_DECAYS, TrainConfig
+from robotherd.tabular import ALGORITHMS, EPSILON_DECAYS, MODELS, TrainConfig
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
 __all__ = ["CSV_COLUMNS", "PRESETS", "TRAIN", "Job", "Sweep", "SweepOutcome", "main", "parse_set", "preset",
@@ -111,6 +112,8 @@ class Job:
         epsilon: exploration probability (of the first episode, when decaying).
         epsilon_decay: ``"none"``, ``"linear"`` or ``"exponential"``.
         epsilon_min: epsilon of the last episode when decaying.
+        model: the dynamics trained on, ``"dtmc"`` (the paper's count chain) or ``"meanfield"`` (its eq. 6);
+            tests always run on the count chain.
         runs: test runs per tested N.
         cap: iterations per test run at most.
         test_seed: seed of the test runs.
@@ -130,6 +133,7 @@ class Job:
     epsilon: float = 0.1
     epsilon_decay: str = "none"
     epsilon_min: float = 0.01
+    model: str = "dtmc"
     runs: int = 1000
     cap: int = 1000
     test_seed: int = 0
@@ -143,7 +147,8 @@ class Job:
     def id(self) -> str:
         """``ALGO-bBETA-nN-dD-muMU-sSEED-HASH``: readable main settings and 10 hex digits of all of them."""
         digest = hashlib.sha256(json.dumps(self.settings(), sort_keys=True).encode()).hexdigest()[:10]
-        return (f"{self.algo}-b{self.beta:g}-n{self.train_n}-d{self.D}-mu{self.mu:g}-s{self.seed}-{digest}")
+        model = "" if self.model == "dtmc" else f"-{self.model}"
+        return f"{self.algo}{model}-b{self.beta:g}-n{self.train_n}-d{self.D}-mu{self.mu:g}-s{self.seed}-{digest}"
 
     def task(self, n: int | None = None) -> HerdingTask:
         """The herding task at ``n`` followers (default ``train_n``), paper start and target."""
@@ -151,8 +156,9 @@ class Job:
                            target=PAPER_TARGET, D=self.D, mu=self.mu)
 
     def config(self) -> TrainConfig:
-        return TrainConfig(self.algo, self.alpha, self.gamma, self.epsilon, self.epsilon_decay, self.epsilon_min,
-                           self.episodes, self.max_iterations, self.seed)
+        return TrainConfig(algo=self.algo, alpha=self.alpha, gamma=self.gamma, epsilon=self.epsilon,
+                           epsilon_decay=self.epsilon_decay, epsilon_min=self.epsilon_min, episodes=self.episodes,
+                           max_iterations=self.max_iterations, seed=self.seed, model=self.model)
 
     def check(self) -> None:
         """Build the training config and every task once, so that a bad value fails before anything runs."""
@@ -183,7 +189,7 @@ CSV_COLUMNS = ["job", *[n for n in _JOB_FIELDS if n != "test_n"][:3], "test_n",
 def _parse_value(key: str, text: str):
     kind = _KINDS[key]
     if kind is str:
-        choices = {"algo": ALGORITHMS, "epsilon_decay": EPSILON_DECAYS}[key]
+        choices = {"algo": ALGORITHMS, "epsilon_decay": EPSILON_DECAYS, "model": MODELS}[key]
         if text not in choices:
             raise ValueError(f"--set {key}: {text!r} is not one of {', '.join(choices)}")
         return text
@@ -701,8 +707,12 @@ def write_figure(rows: Sequence[dict], path: str | Path, kind: str) -> Path:
             if i == len(facets) - 1:
                 ax.set_xlabel(xlabel, fontsize=9)
             ax.legend(fontsize=7, loc="best")
+    shown = {"algo", x, series, *(k for facet, _ in facets for k in facet)}
+    pooled = [f"{k} ({len(values(k))} values)" for k in _JOB_FIELDS if k not in shown and k != "test_n"
+              and len(values(k)) > 1]
     fig.suptitle("mean iterations over the test runs" + (", $\\pm$1 std shaded" if any(b for _, b in facets)
-                                                           else ""), fontsize=10)
+                                                           else "")
+                 + (f"; runs pooled over {', '.join(pooled)}" if pooled else ""), fontsize=10)
     fig.tight_layout()
     path = Path(path)
     buffer = io.BytesIO()
