@@ -386,8 +386,11 @@ def _finished(out: Path, job: Job) -> dict | None:
 
 def _store(out: Path, job: Job, record: dict, previous: dict | None) -> dict:
     data = record.pop("policy_bytes")
-    if previous:  # keep the tests of an earlier, wider test_n list
-        record["evaluations"] = previous.get("evaluations", {}) | record["evaluations"]
+    if previous and previous.get("training", {}).get("steps") == record["training"]["steps"]:
+        # the same training again (it is seeded): keep the earlier record's figures and timings, so that the CSVs
+        # of the sweeps that made it do not change, and add the new test Ns
+        record["training"] = previous["training"]
+        record["evaluations"] = record["evaluations"] | previous.get("evaluations", {})
     _atomic_write(_policy_file(out, job), data)
     _atomic_write(_job_file(out, job), (json.dumps(record, indent=1, sort_keys=True) + "\n").encode())
     return record

@@ -99,13 +99,14 @@ def test_tiny_on_a_local_cluster_then_a_rerun_skips_everything_and_a_lost_job_fi
     (out / "jobs" / f"{jobs[2].id}.json").unlink()
     third = run_sweep(sweep, out, workers=2, progress=False)
     assert (third.ran, third.skipped) == (1, len(jobs) - 1)
-    assert _without_timings(_check_outputs(third, out, jobs)) == _without_timings(rows)
+    rows_third = _check_outputs(third, out, jobs)
+    assert _without_timings(rows_third) == _without_timings(rows)
     assert not [p for p in out.rglob("*.tmp")]
 
     # a wider test_n reruns every job for the union; a narrower one then skips them all
     wider = run_sweep(sweep.with_settings({"test_n": (10, 20, 30)}), out, workers=2, progress=False)
     assert (wider.ran, len(_read(wider.csv))) == (len(jobs), 3 * len(jobs))
-    assert _without_timings(_read(wider.csv))[1::3] == _without_timings(rows)[1::2]  # N=20: same table
+    assert _read(wider.csv)[1::3] == rows_third[1::2]  # N=20: the same rows, timings included
     narrower = run_sweep(sweep.with_settings({"test_n": (30,)}), out, workers=2, progress=False)
     assert (narrower.ran, [r["test_n"] for r in _read(narrower.csv)]) == (0, ["30"] * len(jobs))
 
