@@ -1,4 +1,4 @@
-"""Shared pieces of the command-line programs: one-line errors with exit code 2, and value parsers.
+"""Shared pieces of the command-line programs: one-line errors with exit code 2, value parsers, progress bars.
 
 Every program builds its parser with :class:`ArgumentParser` and runs its ``main`` through :func:`run`, so a bad
 option value or a ``ValueError`` from the library ends as one line ``prog: error: message`` on stderr and exit
@@ -11,8 +11,10 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from tqdm import tqdm
+
 __all__ = ["ArgumentParser", "fraction_list", "non_negative_int", "positive_float", "positive_int", "probability",
-           "run"]
+           "progress", "run"]
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -34,6 +36,14 @@ def run(main: Callable[[Sequence[str] | None], int | None], prog: str, argv: Seq
         message = str(error).splitlines()[0] if str(error) else type(error).__name__
         print(f"{prog}: error: {message}", file=sys.stderr)
         return 2
+
+
+def progress(total: int | None = None, unit: str = "it", desc: str | None = None, disable: bool = False,
+             initial: int = 0) -> tqdm:
+    """A progress bar on stderr (tqdm): redrawn twice a second on a terminal, every 5 s into a log file."""
+    live = sys.stderr.isatty()
+    return tqdm(total=total, unit=f" {unit}", desc=desc, disable=disable, initial=initial, file=sys.stderr,
+                mininterval=0.5 if live else 5.0, dynamic_ncols=live, leave=True)
 
 
 def _number(text: str, kind, what: str):

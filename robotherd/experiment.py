@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from robotherd import cli
 from robotherd.policy import load_policy
@@ -68,29 +69,16 @@ def _policy_label(name: str) -> str:
     return Path(name).stem if name.endswith(".npz") else name
 
 
-class _Progress:
-    """One updating line on stderr while frames are written."""
+class _Filming:
+    """Feeds the recorder every control period and shows its frames on a progress bar."""
 
     def __init__(self, recorder):
-        self.recorder, self._last = recorder, 0.0
-        self.live = sys.stderr.isatty()  # a terminal gets one updating line, a log a line every 5 s
+        self.recorder = recorder
+        self.bar = cli.progress(unit="frame", desc="video")
 
     def __call__(self, testbed, status) -> None:
         self.recorder(testbed, status)
-        now = time.monotonic()
-        if now - self._last > (0.5 if self.live else 5.0):
-            self._last = now
-            line = f"video: {self.recorder.frames} frames, k = {status.k}, t = {testbed.time:.1f} s"
-            print(f"\r\033[K{line}" if self.live else line, end="" if self.live else "\n", file=sys.stderr,
-                  flush=True)
-
-    def clear(self) -> None:
-        if self.live:
-            print("\r\033[K", end="", file=sys.stderr, flush=True)
-
-    def done(self) -> None:
-        self.clear()
-        print(f"video: {self.recorder.frames} frames written", file=sys.stderr, flush=True)
+        self.bar.update(self.recorder.frames - self.bar.n)
 
 
 def main(argv=None) -> int:
@@ -129,26 +117,25 @@ def main(argv=None) -> int:
           f"beta {args.beta}, seed {args.seed}")
 
     def report(record) -> None:
-        if progress is not None:
-            progress.clear()
         flag = " (epsilon)" if record.random else ""
         trouble = "" if record.consistent else f"  ! assigned {record.assigned}, not arrived {record.not_arrived}"
-        print(f"k={record.k:3d}  {record.action + flag:16s} counts {record.counts}  leader {record.leader}  "
-              f"t={record.sim_time:7.1f} s{trouble}", flush=True)
+        tqdm.write(f"k={record.k:3d}  {record.action + flag:16s} counts {record.counts}  leader {record.leader}  "
+                   f"t={record.sim_time:7.1f} s{trouble}", file=sys.stdout)  # above the video's progress bar
 
-    recorder = progress = None
+    recorder = filming = None
     if video is not None:
         recorder = render.VideoRecorder(supervisor.testbed, video, task.target_fractions, supervisor.grid.counts,
                                         size=size, speed=args.speed)
-        progress = _Progress(recorder)
+        filming = _Filming(recorder)
     start = time.perf_counter()
     try:
-        result = supervisor.run(on_period=progress, on_iteration=report)
+        result = supervisor.run(on_period=filming, on_iteration=report)
         if recorder is not None:
             recorder.close()
-            progress.done()
+            filming.bar.close()
     except KeyboardInterrupt:
         if recorder is not None:
+            filming.bar.close()
             recorder.abort()
         print(f"{PROG}: interrupted; no video written", file=sys.stderr)
         return 130

@@ -474,37 +474,18 @@ def _parser() -> cli.ArgumentParser:
     return p
 
 
-class _ProgressLine:
-    """``sweep K  gap G  T s`` on stderr, rewritten at most twice a second, from the first second on."""
-
-    def __init__(self, enabled: bool):
-        self.enabled, self.start, self.last, self.shown = enabled, time.monotonic(), 0.0, False
-
-    def __call__(self, sweep: int, gap: float) -> None:
-        now = time.monotonic()
-        if not self.enabled or now - self.start < 1 or now - self.last < 0.5:
-            return
-        self.last, self.shown = now, True
-        sys.stderr.write(f"\rvalue iteration: sweep {sweep}  gap {gap:9.3g}  {now - self.start:6.1f} s ")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.shown:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     task = HerdingTask(grid(*args.grid), args.beta, args.agents, tuple(args.initial), tuple(args.target),
                        mu=args.mu if args.mu is not None else 0.0025, exact=args.exact)
     if args.out is not None:
         _check_table_size(task)  # before the solve, not after it
-    line = _ProgressLine(not args.quiet)
-    try:
-        solution = solve(task, tol=args.tol, progress=line)
-    finally:
-        line.close()
+    with cli.progress(unit="sweep", desc="value iteration", disable=args.quiet) as bar:
+        def progress(sweep: int, gap: float) -> None:
+            bar.set_postfix_str(f"gap {gap:.3g}", refresh=False)
+            bar.update(sweep - bar.n)
+
+        solution = solve(task, tol=args.tol, progress=progress)
     out = str(save_solution(solution, args.out)) if args.out is not None else None
     end = (f"exact target {task.target_counts.tolist()}" if task.exact else f"MSE < {task.mu:g}")
     rows, cols = args.grid

@@ -17,7 +17,6 @@ import argparse
 import json
 import signal
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -106,30 +105,6 @@ class _Stop:
             signal.signal(sig, old)
 
 
-class _ProgressLine:
-    def __init__(self, enabled: bool, every: float = 0.5):
-        self.enabled, self.every, self.last, self.shown = enabled, every, 0.0, False
-
-    def __call__(self, p: TrainProgress, force: bool = False) -> None:
-        now = time.monotonic()
-        if not self.enabled or (not force and now - self.last < self.every):
-            return
-        self.last = now
-        width = 24
-        filled = int(width * p.episode / p.episodes)
-        line = (f"\r[{'#' * filled}{'.' * (width - filled)}] episode {p.episode}/{p.episodes}  "
-                f"recent length {p.recent_length:7.1f}  {p.steps_per_second / 1e6:6.2f} M steps/s  "
-                f"{p.seconds:6.1f} s")
-        sys.stderr.write(line)
-        sys.stderr.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     task = HerdingTask(grid(*args.grid), args.beta, args.agents, tuple(args.initial), tuple(args.target), args.D,
@@ -138,22 +113,22 @@ def main(argv: Sequence[str] | None = None) -> int:
                          args.episodes, args.max_iterations, args.seed, args.model)
     checkpoint = checkpoint_path(args.out)
     state = load_checkpoint(checkpoint, task, config) if args.resume else None
-    line = _ProgressLine(not args.quiet)
-    with _Stop() as stop:
+    bar = cli.progress(config.episodes, "episode", config.algo, args.quiet, state.episode if state else 0)
+    with _Stop() as stop, bar:
         def progress(p: TrainProgress) -> bool:
-            line(p)
+            bar.set_postfix_str(f"recent length {p.recent_length:.1f}, {p.steps_per_second / 1e6:.2f} M steps/s",
+                                refresh=False)
+            bar.update(p.episode - bar.n)
             return stop.signal is not None
 
         result = train(task, config, progress=progress, state=state)
+        bar.close()
         if not result.finished:
-            line(TrainProgress(result.episodes, config.episodes, result.steps, result.seconds, 0.0), force=True)
-            line.close()
             save_checkpoint(checkpoint, result.state, task, config)
             name = signal.Signals(stop.signal).name
             print(f"{PROG}: {name}: stopped after episode {result.episodes}/{config.episodes}; checkpoint "
                   f"{checkpoint}; rerun with --resume to continue", file=sys.stderr)
             return 128 + stop.signal
-        line.close()
         training = config.to_dict() | {
             "steps": result.steps,
             "seconds": round(result.seconds, 3),
