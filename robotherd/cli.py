@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 
 from tqdm import tqdm
 
-__all__ = ["ArgumentParser", "fraction_list", "non_negative_int", "positive_float", "positive_int", "probability",
+__all__ = ["ArgumentParser", "fraction_list", "grid_shape", "non_negative_int", "positive_float", "positive_int", "probability",
            "progress", "run"]
 
 
@@ -80,6 +80,15 @@ def probability(text: str) -> float:
     if not 0 <= value <= 1:
         raise argparse.ArgumentTypeError(f"{text!r} must be a number in [0, 1]")
     return value
+
+
+def grid_shape(text: str) -> tuple[int, int]:
+    """``"2x3"`` -> ``(2, 3)`` (the graph checks the sizes)."""
+    try:
+        rows, cols = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not ROWSxCOLS, e.g. 2x2") from None
+    return rows, cols
 
 
 def fraction_list(text: str) -> list[float]:

@@ -65,7 +65,6 @@ from scipy.stats import binom
 from robotherd import cli
 from robotherd.graph import EdgeRates, Graph, grid
 from robotherd.policy import save_policy
-from robotherd.train import _grid_shape
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
 __all__ = [
@@ -458,7 +457,7 @@ def _parser() -> cli.ArgumentParser:
     end = p.add_mutually_exclusive_group(required=True)
     end.add_argument("--exact", action="store_true", help="the terminal set is the exact target counts N*T")
     end.add_argument("--mu", type=cli.positive_float, help="the terminal set is MSE < MU")
-    p.add_argument("--grid", type=_grid_shape, default=(2, 2), metavar="ROWSxCOLS", help="the grid graph")
+    p.add_argument("--grid", type=cli.grid_shape, default=(2, 2), metavar="ROWSxCOLS", help="the grid graph")
     p.add_argument("--initial", type=cli.fraction_list, default=list(PAPER_INITIAL), metavar="F0,F1,...",
                    help="initial fractions (whole at N)")
     p.add_argument("--target", type=cli.fraction_list, default=list(PAPER_TARGET), metavar="T0,T1,...",

@@ -13,7 +13,6 @@ continues it and ends with exactly the table an uninterrupted run gives. A finis
 
 from __future__ import annotations
 
-import argparse
 import json
 import signal
 import sys
@@ -31,14 +30,6 @@ __all__ = ["main"]
 
 PROG = "python -m robotherd.train"
 _DEFAULTS = TrainConfig()
-
-
-def _grid_shape(text: str) -> tuple[int, int]:
-    try:
-        rows, cols = (int(x) for x in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not ROWSxCOLS, e.g. 2x2") from None
-    return rows, cols
 
 
 def _parser() -> cli.ArgumentParser:
@@ -60,7 +51,7 @@ def _parser() -> cli.ArgumentParser:
     end = p.add_mutually_exclusive_group()
     end.add_argument("--mu", type=cli.positive_float, default=0.0025, help="an episode ends when MSE < MU")
     end.add_argument("--exact", action="store_true", help="an episode ends on the exact target counts N*T instead")
-    p.add_argument("--grid", type=_grid_shape, default=(2, 2), metavar="ROWSxCOLS", help="the grid graph")
+    p.add_argument("--grid", type=cli.grid_shape, default=(2, 2), metavar="ROWSxCOLS", help="the grid graph")
     p.add_argument("--initial", type=cli.fraction_list, default=list(PAPER_INITIAL), metavar="F0,F1,...",
                    help="start fractions per vertex (whole at N)")
     p.add_argument("--target", type=cli.fraction_list, default=list(PAPER_TARGET), metavar="T0,T1,...",
