@@ -36,7 +36,8 @@ Files, under the output folder ``OUT`` (results may go elsewhere with ``results`
     OUT/policies/JOB.npz      the trained policy (robotherd.policy format), one per job
     OUT/jobs/JOB.json         the job's settings, training figures and one evaluation per tested N
     RESULTS/NAME.csv          one row per (job, tested N): every setting, then mean, std, median, p90,
-                              success_rate, train_steps, train_seconds, eval_seconds, policy (relative path)
+                              success_rate, trapped_states (:func:`trapped_states`), train_steps,
+                              train_seconds, eval_seconds, policy (relative path)
     RESULTS/NAME.png          the figure of the sweep's kind (fig4, fig5 or fig6)
     RESULTS/report.md         the paper's section-3 trends checked against whichever of fig4.csv, fig5.csv,
                               fig6.csv RESULTS holds
@@ -82,7 +83,7 @@ from robotherd.tabular import ALGORITHMS, EPSILON_DECAYS, MODELS, TrainConfig
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
 __all__ = ["CSV_COLUMNS", "PRESETS", "TRAIN", "Job", "Sweep", "SweepOutcome", "main", "parse_set", "preset",
-           "read_csv", "run_job", "run_sweep", "write_figure", "write_report"]
+           "read_csv", "run_job", "run_sweep", "trapped_states", "write_figure", "write_report"]
 
 PROG = "python -m robotherd.sweep"
 ALGO_LABELS = {"qlearning": "Q-learning", "sarsa": "SARSA"}
@@ -182,8 +183,8 @@ TRAIN = "train"
 
 CSV_COLUMNS = ["job", *[n for n in _JOB_FIELDS if n != "test_n"][:3], "test_n",
                *[n for n in _JOB_FIELDS if n != "test_n"][3:],
-               "mean", "std", "median", "p90", "success_rate", "train_steps", "train_seconds", "eval_seconds",
-               "policy"]
+               "mean", "std", "median", "p90", "success_rate", "trapped_states", "train_steps", "train_seconds",
+               "eval_seconds", "policy"]
 
 
 def _parse_value(key: str, text: str):
@@ -330,7 +331,33 @@ def run_job(job: Job) -> dict:
                            notes=f"sweep job {job.id}")
         data = path.read_bytes()
     return {"format": _FORMAT, "id": job.id, "settings": job.settings(), "training": training,
-            "evaluations": evaluations, "policy_bytes": data}
+            "trapped_states": trapped_states(result.q, task.graph), "evaluations": evaluations,
+            "policy_bytes": data}
+
+
+def trapped_states(q, graph) -> int:
+    """States where the greedy policy only ever moves the leader and never Stays: it moves off the grid (the
+    leader stays put, nothing changes) or around a cycle of cells, each time by a strict maximum (no tie to
+    break at random), so the fractions never change and a greedy test run that enters one never ends.
+
+    Counted over the rows of the flat ``(n_states, A)`` table, by following each state's greedy moves for M
+    steps (a path of M moves among M cells must close a cycle unless it reaches a Stay or a tie).
+    """
+    import numpy as np
+
+    m, stay = graph.n_vertices, graph.stay
+    flat = np.asarray(q).reshape(-1, graph.n_actions)
+    top = flat.max(axis=1)
+    greedy = flat.argmax(axis=1)
+    unique = (flat == top[:, None]).sum(axis=1) == 1
+    base = np.arange(flat.shape[0]) // m * m  # row of leader 0 with the same fractions
+    row = np.arange(flat.shape[0])
+    trapped = np.ones(flat.shape[0], dtype=bool)
+    for _ in range(m):
+        escapes = (greedy[row] == stay) | ~unique[row]
+        trapped &= ~escapes
+        row = base + graph.move[row - base, greedy[row]]
+    return int(trapped.sum())
 
 
 def _warm_up() -> int:
@@ -379,7 +406,7 @@ def _finished(out: Path, job: Job) -> dict | None:
     if not isinstance(record, dict) or record.get("format") != _FORMAT or record.get("settings") != \
             json.loads(json.dumps(job.settings())):
         return None
-    if not all(str(n) in record.get("evaluations", {}) for n in job.test_n) or not _policy_file(out, job).is_file():
+    if "trapped_states" not in record or not all(str(n) in record.get("evaluations", {}) for n in job.test_n) or not _policy_file(out, job).is_file():
         return None
     return record
 
@@ -407,7 +434,8 @@ def _rows(jobs: Sequence[Job], records: Mapping[str, dict], out: Path, results: 
             e = record["evaluations"][str(n)]
             row = {"job": job.id, **job.settings(), "test_n": n}
             row.update(mean=e["mean"], std=e["std"], median=e["median"], p90=e["p90"],
-                       success_rate=e["success_rate"], train_steps=record["training"]["steps"],
+                       success_rate=e["success_rate"], trapped_states=record["trapped_states"],
+                       train_steps=record["training"]["steps"],
                        train_seconds=record["training"]["seconds"], eval_seconds=e["seconds"], policy=policy)
             rows.append(row)
     return rows
@@ -429,7 +457,7 @@ def read_csv(path: str | Path) -> list[dict]:
     for row in rows:
         for key, value in row.items():
             kind = _KINDS.get(key, float if key not in ("job", "policy") else str)
-            if key in ("train_steps",):
+            if key in ("train_steps", "trapped_states"):
                 kind = int
             row[key] = kind(value) if kind is not str else value
     return rows
@@ -465,44 +493,6 @@ class SweepOutcome:
     @property
     def jobs_per_minute(self) -> float:
         return 60 * self.ran / self.seconds if self.seconds > 0 else 0.0
-
-
-class _ProgressBar:
-    """One updating line on stderr: ``[#####.....] 12/60 jobs  0:41 elapsed  ~1:05 left``."""
-
-    def __init__(self, label: str, total: int, done: int, enabled: bool, every: float = 0.5):
-        self.label, self.total, self.done, self.first = label, total, done, done
-        self.enabled, self.every = enabled, every
-        self.start, self.last, self.shown = time.monotonic(), 0.0, False
-        self.tty = sys.stderr.isatty()
-
-    def advance(self, force: bool = False) -> None:
-        self.done += 1 if not force else 0
-        now = time.monotonic()
-        if not self.enabled or (not force and self.done < self.total and now - self.last < self.every):
-            return
-        self.last = now
-        elapsed = now - self.start
-        ran = self.done - self.first
-        left = (self.total - self.done) * elapsed / ran if ran else float("nan")
-        width = 30
-        filled = int(width * self.done / max(self.total, 1))
-        line = (f"{self.label}: [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} jobs  "
-                f"{_clock(elapsed)} elapsed" + (f"  ~{_clock(left)} left" if math.isfinite(left) else ""))
-        sys.stderr.write(("\r" + line) if self.tty else (line + "\n"))
-        sys.stderr.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.enabled and self.shown and self.tty:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
-
-
-def _clock(seconds: float) -> str:
-    seconds = round(seconds)
-    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}" if seconds >= 3600 \
-        else f"{seconds // 60}:{seconds % 60:02d}"
 
 
 def _default_workers() -> int:
@@ -552,10 +542,12 @@ def run_sweep(sweep: Sweep, out: str | Path, results: str | Path | None = None, 
             else:
                 todo.append((job, None))
     failed: list[tuple[str, str]] = []
-    bar = _ProgressBar(sweep.name, len(jobs), len(records), progress)
     if todo:
+        def bar():
+            return cli.progress(total=len(jobs), unit="jobs", desc=sweep.name, disable=not progress,
+                                initial=len(records))
+
         failed = _run_on_dask(todo, out, records, scheduler, workers, bar, on_start)
-    bar.close()
     results.mkdir(parents=True, exist_ok=True)
     rows = _rows(jobs, records, out, results)
     csv_path = results / f"{sweep.name}.csv"
@@ -570,7 +562,7 @@ def run_sweep(sweep: Sweep, out: str | Path, results: str | Path | None = None, 
                         time.monotonic() - start)
 
 
-def _run_on_dask(todo, out: Path, records: dict, scheduler, workers, bar: _ProgressBar, on_start) -> list:
+def _run_on_dask(todo, out: Path, records: dict, scheduler, workers, make_bar, on_start) -> list:
     import logging
 
     from distributed import Client, LocalCluster, as_completed
@@ -599,16 +591,17 @@ def _run_on_dask(todo, out: Path, records: dict, scheduler, workers, bar: _Progr
                 futures[client.submit(run_job, job, key=f"robotherd-job-{job.id}")] = (job, previous)
             if on_start is not None:
                 on_start(client)
-            for future in as_completed(list(futures)):
-                job, previous = futures.pop(future)
-                try:
-                    record = future.result()
-                except Exception as error:  # noqa: BLE001 - a failed job is reported, the others go on
-                    failed.append((job.id, f"{type(error).__name__}: {error}"))
-                else:
-                    records[job.id] = _store(out, job, record, previous)
-                future.release()
-                bar.advance()
+            with make_bar() as bar:
+                for future in as_completed(list(futures)):
+                    job, previous = futures.pop(future)
+                    try:
+                        record = future.result()
+                    except Exception as error:  # noqa: BLE001 - a failed job is reported, the others go on
+                        failed.append((job.id, f"{type(error).__name__}: {error}"))
+                    else:
+                        records[job.id] = _store(out, job, record, previous)
+                    future.release()
+                    bar.update(1)
     finally:
         if cluster is not None:
             cluster.close()
@@ -963,6 +956,12 @@ def write_report(results: str | Path) -> Path:
                   f"Medians range {medians[0]:g}..{medians[-1]:g} iterations (middle value "
                   f"{medians[len(medians) // 2]:g})" + (", so most means here are set by the runs that hit the cap."
                                                        if success < 0.9 else "."), ""]
+        traps = sorted({r["job"]: r["trapped_states"] for r in rows}.values())
+        if traps:
+            lines += [(f"{sum(t > 0 for t in traps)} of its {len(traps)} policies have *trapped states*, where the "
+                       "greedy action is a move by a strict maximum that leads off the grid (nothing changes) or "
+                       "around a cycle of cells without a Stay, so a test run that enters one never ends "
+                       f"(median {traps[len(traps) // 2]}, at most {traps[-1]} such states per policy)."), ""]
         lines += _claims(checks)
         lines += ["", "<details><summary>all points</summary>", "", _points(name, data[name]), "", "</details>", ""]
     if not data:

@@ -10,13 +10,15 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from robotherd import cli
 from robotherd.evaluate import evaluate
 from robotherd.policy import load_policy
+from robotherd.graph import grid
 from robotherd.sweep import (CSV_COLUMNS, PROG, Job, _write_csv, main, parse_set, preset, run_sweep,
-                             write_report)
+                             trapped_states, write_report)
 
 TIMINGS = ("train_seconds", "eval_seconds")
 
@@ -58,6 +60,16 @@ def test_parse_set_types_ranges_and_the_train_token():
             parse_set(bad)
     jobs = preset("tiny").with_settings(dict([parse_set("test_n=train,20")])).jobs()
     assert [j.test_n for j in jobs] == [(10, 20), (20,), (10, 20), (20,)]
+
+
+def test_trapped_states_are_greedy_move_loops_without_a_stay_or_a_tie():
+    q = np.zeros((2, 4, 5))  # two fraction rows x 4 leader cells x (Left, Right, Up, Down, Stay) on the 2x2 grid
+    q[0, 0] = [1, 0, 0, 0, -1]  # Left off the grid from cell 0: stuck
+    q[0, 1] = [0, 0, 0, 0, 1]  # Stay: fine
+    q[0, 2], q[0, 3] = [0, 1, 0, 0, -1], [1, 0, 0, 0, -1]  # Right 2 -> 3, Left 3 -> 2: a cycle
+    q[1, 0], q[1, 1] = [0, 1, 0, 0, 0], [0, 0, 0, 0, 1]  # Right 0 -> 1, then Stay: fine
+    q[1, 2] = [1, 1, 0, 0, 0]  # a tie is broken at random: it escapes
+    assert trapped_states(q, grid(2, 2)) == 3
 
 
 def _check_outputs(outcome, out, jobs):
@@ -157,7 +169,8 @@ def _fake_fig5_rows():
             for n in range(10, 101, 10):
                 job = Job(algo=algo, beta=beta, train_n=n, test_n=(n,))
                 rows.append({"job": job.id, **job.settings(), "test_n": n, "mean": base * (1.1 - n / 1000),
-                             "std": 50.0, "median": 100.0, "p90": 300.0, "success_rate": 1.0, "train_steps": 1,
+                             "std": 50.0, "median": 100.0, "p90": 300.0, "success_rate": 1.0, "trapped_states": 0,
+                             "train_steps": 1,
                              "train_seconds": 0.1, "eval_seconds": 0.01, "policy": "x.npz"})
     return rows
 
