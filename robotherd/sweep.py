@@ -956,7 +956,7 @@ def write_report(results: str | Path) -> Path:
                   f"Medians range {medians[0]:g}..{medians[-1]:g} iterations (middle value "
                   f"{medians[len(medians) // 2]:g})" + (", so most means here are set by the runs that hit the cap."
                                                        if success < 0.9 else "."), ""]
-        traps = sorted({r["job"]: r["trapped_states"] for r in rows}.values())
+        traps = sorted({r["job"]: r["trapped_states"] for r in rows if "trapped_states" in r}.values())
         if traps:
             lines += [(f"{sum(t > 0 for t in traps)} of its {len(traps)} policies have *trapped states*, where the "
                        "greedy action is a move by a strict maximum that leads off the grid (nothing changes) or "
