@@ -63,6 +63,7 @@ Command line: ``python -m robotherd.sweep PRESET [--set KEY=V1,V2,...] [--out DI
 
 from __future__ import annotations
 
+import argparse
 import csv
 import dataclasses
 import hashlib
@@ -988,6 +989,7 @@ def _points(name: str, rows) -> str:
 def _parser() -> cli.ArgumentParser:
     p = cli.ArgumentParser(
         prog=PROG,
+        formatter_class=argparse.HelpFormatter,  # the help texts name their defaults
         description="Run the paper's simulation study (figs. 4-6) as a sweep of train-and-test jobs on Dask: "
                     "train each policy (seeded), test it on every tested N (1000 runs, capped at 1000 "
                     "iterations), write a CSV (one row per job and tested N), the figure and report.md. "
