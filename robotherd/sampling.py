@@ -1,20 +1,42 @@
 """Exact binomial draws for compiled (numba) kernels, from a ``numpy.random.Generator``.
 
 numba's ``Generator.binomial`` is exact but costs about 60 ns a call in a loop, which is most of a count-core step:
-it redoes its set-up on every call. This sampler draws the same distribution at about half the cost:
+it redoes its set-up on every call. Two samplers here draw the same distribution for less:
 
-* ``n min(p, 1 - p) < 10``: inversion of the CDF from 0 (numpy's own method for small means; with the same
-  uniforms it gives the same draws as ``rng.binomial``), about ``n p + 1`` steps;
-* otherwise Hormann's BTRS (transformed rejection with squeeze, 1993): two uniforms per try, about 1.2 tries,
-  logarithms only outside the squeeze, so the cost does not grow with ``n``.
+:func:`binomial` (any ``n``)
+    * ``n min(p, 1 - p) < 10``: inversion of the CDF from 0 (numpy's own method for small means; with the same
+      uniforms it gives the same draws as ``rng.binomial``), about ``n p + 1`` steps;
+    * otherwise Hormann's BTRS (transformed rejection with squeeze, 1993): two uniforms per try, about 1.2 tries,
+      logarithms only outside the squeeze, so the cost does not grow with ``n``.
 
-Tests compare it with the exact pmf (chi-square) and with numpy's stream.
+:func:`tabulated_binomial` (a few fixed probabilities; the count core's repulsion)
+    For ``n <= TABLE_N = 256`` it inverts a tabulated CDF: one uniform ``U``, no arithmetic, returns the smallest
+    ``x`` with ``U < F(x)``; above 256 trials it calls :func:`binomial`. :func:`binomial_table` builds the tables in
+    Python from ``scipy.stats.binom.cdf`` (Boost's incomplete beta), once per distinct probability (cached).
+
+Why the tables are exact (to the precision of the uniforms, as inversion with float uniforms always is):
+``U = rng.random()`` is ``k 2^-53`` with ``k`` uniform on ``0 .. 2^53 - 1``, so the draw is ``x`` with probability
+``P(F~(x-1) <= U < F~(x))``, ``F~`` the stored CDF. The stored values are within about 5e-15 of the exact CDF of
+Bin(n, p) (for the float64 ``p``; checked against rational arithmetic in the tests), the rows are made
+non-decreasing, and a row stops at the first ``x`` where ``F~(x) >= 1 - 2^-53``, the largest value ``U`` takes:
+that last entry is never compared, so it receives the whole remaining tail (mass below 2^-53). Each outcome's
+probability is thus the exact pmf to within about 1e-14, far below what any sample can detect (a chi-square test
+would need some 10^28 draws).
+
+Tests compare both samplers with the exact pmf (chi-square), the tables with scipy and exact arithmetic, and the
+inversion with numpy's stream.
 """
+
+import functools
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
-__all__ = ["binomial"]
+__all__ = ["TABLE_N", "BinomialTable", "binomial", "binomial_table", "tabulated_binomial"]
+
+TABLE_N = 256
+"""Largest trial count :func:`tabulated_binomial` draws from a table; larger draws use :func:`binomial`."""
 
 
 _STIRLING_TAIL = np.array([0.0810614667953272, 0.0413406959554092, 0.0276779256849983, 0.02079067210376509,
@@ -80,7 +102,7 @@ def _binomial_inversion(n, p, log_q, rng):
             return x
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def binomial(n, p, log_q, rng):
     """An exact Bin(n, p) draw: inversion when ``n min(p, 1-p) < 10``, else BTRS (mirrored for ``p > 1/2``).
 
@@ -97,3 +119,83 @@ def binomial(n, p, log_q, rng):
     if n * (1.0 - p) < 10.0:
         return n - _binomial_inversion(n, 1.0 - p, np.log(p), rng)
     return n - _binomial_btrs(n, 1.0 - p, rng)
+
+
+class BinomialTable(NamedTuple):
+    """CDFs of Bin(n, p) for P probabilities and every ``n = 0..TABLE_N``, the argument of :func:`tabulated_binomial`.
+
+    Built by :func:`binomial_table`; every array is read-only.
+
+    Attributes:
+        p: ``(P,)`` float64, the probability of each row.
+        log_q: ``(P,)`` float64, ``log(1 - p)``, for the fallback to :func:`binomial` above ``TABLE_N`` trials.
+        cdf: ``(L,)`` float64, every row's CDF concatenated: ``cdf[start[i, n] + x] = F(x)`` of Bin(n, p[i]) for
+            ``x = 0 .. stop[i, n] - start[i, n] - 1``, the row cut at the first ``F(x) >= 1 - 2^-53`` (or at
+            ``x = n``), the tail beyond merged into its last entry.
+        start: ``(P, TABLE_N + 1)`` int64, where row ``(i, n)`` begins in ``cdf``.
+        stop: ``(P, TABLE_N + 1)`` int64, where it ends (exclusive).
+    """
+
+    p: np.ndarray
+    log_q: np.ndarray
+    cdf: np.ndarray
+    start: np.ndarray
+    stop: np.ndarray
+
+
+@functools.lru_cache(maxsize=256)
+def _cdf_rows(p: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(cdf, lengths)`` of Bin(n, p) for n = 0..TABLE_N: the cut rows concatenated, and each row's length."""
+    from scipy.stats import binom  # here, not at the top: scipy.stats takes half a second to import
+
+    n = np.arange(TABLE_N + 1)
+    full = np.maximum.accumulate(binom.cdf(n[None, :], n[:, None], p), axis=1)  # (n, x); 1 for x >= n
+    reached = full >= 1.0 - 2.0**-53
+    reached[n, n] = True  # F(n) = 1 exactly, whatever the rounding
+    lengths = np.argmax(reached, axis=1) + 1
+    rows = np.concatenate([full[k, :length] for k, length in enumerate(lengths)])
+    return rows, lengths
+
+
+def binomial_table(probabilities) -> BinomialTable:
+    """The :class:`BinomialTable` of ``probabilities`` (1-D, each in [0, 1]), one row per entry, in their order.
+
+    Each row costs about 10 ms the first time a probability is seen in a process (scipy), nothing after; its size is
+    about ``sum_n (n p + 10 sqrt(n p (1 - p)))`` entries, some 100 kB for p = 0.1.
+
+    Raises:
+        ValueError: naming a probability that is not a finite number in [0, 1].
+    """
+    p = np.array(probabilities, dtype=np.float64).reshape(-1)
+    for value in p:
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"probability {float(value)!r} is not a number in [0, 1]; a binomial table needs one")
+    rows = [_cdf_rows(float(value)) for value in p]
+    lengths = np.array([r[1] for r in rows], dtype=np.int64).reshape(p.size, TABLE_N + 1)
+    stop = np.cumsum(lengths).reshape(lengths.shape)
+    start = stop - lengths
+    cdf = np.concatenate([r[0] for r in rows]) if rows else np.zeros(0)
+    with np.errstate(divide="ignore"):
+        log_q = np.log1p(-p)
+    table = BinomialTable(p, log_q, cdf, start, stop)
+    for array in table:
+        array.setflags(write=False)
+    return table
+
+
+@numba.njit(cache=True, inline="always")
+def tabulated_binomial(n, row, table, rng):
+    """An exact Bin(n, table.p[row]) draw: for ``n <= TABLE_N`` one uniform inverted through the tabulated CDF
+    (module docstring), else :func:`binomial`."""
+    p, log_q, cdf, start, stop = table
+    # One path for every n (above the table the search runs empty and binomial(0) returns at once): inlined in a
+    # loop, this lets numba drop more of the arrays' reference counting than an if/else does (measured).
+    small = n < start.shape[1]
+    m = n if small else 0  # above the table, the row of n = 0 (one entry): the search below does nothing
+    first = start[row, m]
+    last = stop[row, m] - 1
+    u = rng.random() if small else 1.0
+    i = first
+    while i < last and u >= cdf[i]:
+        i += 1
+    return i - first + binomial(0 if small else n, p[row], log_q[row], rng)

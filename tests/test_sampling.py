@@ -1,23 +1,16 @@
+from fractions import Fraction
+from math import comb
+
 import numba
 import numpy as np
 import pytest
 from scipy import stats
 
-from robotherd.sampling import _binomial_inversion, binomial
+from robotherd.sampling import TABLE_N, _binomial_inversion, binomial, binomial_table, tabulated_binomial
 
 
-@pytest.mark.parametrize("n,p", [(40, 0.1), (7, 0.111), (400, 0.1), (100000, 0.111), (50, 0.8), (3000, 0.7)])
-def test_fast_binomial_has_the_binomial_distribution(n, p):
-    @numba.njit
-    def draw(k, n, p, log_q, rng):
-        out = np.empty(k, np.int64)
-        for i in range(k):
-            out[i] = binomial(n, p, log_q, rng)
-        return out
-
-    rng = np.random.default_rng(11)
-    x = draw(200_000, n, p, np.log1p(-p), rng)
-    assert x.min() >= 0 and x.max() <= n
+def _p_value(x, n, p):
+    """Chi-square goodness of fit of the draws ``x`` against Bin(n, p), tails beyond 1e-4 pooled."""
     lo, hi = stats.binom.ppf([1e-4, 1 - 1e-4], n, p).astype(int)
     edges = np.arange(lo, hi + 2)
     observed, _ = np.histogram(np.clip(x, lo, hi), bins=edges)
@@ -26,7 +19,80 @@ def test_fast_binomial_has_the_binomial_distribution(n, p):
     expected[-1] += stats.binom.sf(hi, n, p)
     keep = expected * len(x) >= 5
     chi2 = (((observed - expected * len(x)) ** 2) / (expected * len(x)))[keep].sum()
-    assert stats.chi2.sf(chi2, keep.sum() - 1) > 1e-4
+    return stats.chi2.sf(chi2, keep.sum() - 1)
+
+
+@numba.njit
+def _draw(k, n, p, log_q, rng):
+    out = np.empty(k, np.int64)
+    for i in range(k):
+        out[i] = binomial(n, p, log_q, rng)
+    return out
+
+
+@numba.njit
+def _draw_tabulated(k, n, row, table, rng):
+    out = np.empty(k, np.int64)
+    for i in range(k):
+        out[i] = tabulated_binomial(n, row, table, rng)
+    return out
+
+
+@pytest.mark.parametrize("n,p", [(40, 0.1), (7, 0.111), (400, 0.1), (100000, 0.111), (50, 0.8), (3000, 0.7)])
+def test_fast_binomial_has_the_binomial_distribution(n, p):
+    x = _draw(200_000, n, p, np.log1p(-p), np.random.default_rng(11))
+    assert x.min() >= 0 and x.max() <= n
+    assert _p_value(x, n, p) > 1e-4
+
+
+# below, at and above the table's 256 trials (above: binomial's inversion for p = 0.02, BTRS for the others)
+@pytest.mark.parametrize("n,p", [(10, 0.1), (40, 0.1 / 0.9), (256, 0.1), (256, 0.9), (257, 0.1), (1000, 0.02),
+                                 (5000, 0.5)])
+def test_tabulated_binomial_has_the_binomial_distribution(n, p):
+    table = binomial_table([0.3, p])
+    x = _draw_tabulated(200_000, n, 1, table, np.random.default_rng(12))
+    assert x.min() >= 0 and x.max() <= n
+    assert _p_value(x, n, p) > 1e-4
+
+
+def test_tables_are_scipys_cdfs_cut_at_the_last_uniform():
+    probabilities = [0.025, 0.1, 0.1 / 0.9, 0.5, 0.9]
+    table = binomial_table(probabilities)
+    assert table.start.shape == table.stop.shape == (5, TABLE_N + 1)
+    np.testing.assert_array_equal(table.p, probabilities)
+    np.testing.assert_array_equal(table.log_q, np.log1p(-np.array(probabilities)))
+    assert not any(array.flags.writeable for array in table)
+    for i, p in enumerate(probabilities):
+        for n in range(TABLE_N + 1):
+            row = table.cdf[table.start[i, n]:table.stop[i, n]]
+            exact = stats.binom.cdf(np.arange(n + 1), n, p)
+            np.testing.assert_array_equal(row, exact[:row.size])
+            assert np.all(np.diff(row) >= 0)
+            # cut at the first entry >= 1 - 2^-53 (the largest uniform), or complete
+            reached = np.flatnonzero(exact >= 1 - 2.0**-53)
+            assert row.size == min(reached[0] + 1 if reached.size else n + 1, n + 1)
+    assert table.stop[-1, -1] == table.cdf.size and table.start[0, 0] == 0
+
+
+@pytest.mark.parametrize("p", [0.1, 0.1 / 0.9, 0.9])
+@pytest.mark.parametrize("n", [1, 40, 256])
+def test_tables_are_within_1e_14_of_the_exact_cdf(n, p):
+    # exact rational arithmetic for the float64 p itself
+    table = binomial_table([p])
+    row = table.cdf[table.start[0, n]:table.stop[0, n]]
+    exact_p = Fraction(p)
+    acc, exact = Fraction(0), []
+    for x in range(row.size):
+        acc += comb(n, x) * exact_p**x * (1 - exact_p) ** (n - x)
+        exact.append(acc)
+    assert max(abs(Fraction(float(a)) - b) for a, b in zip(row, exact)) < Fraction(1, 10**14)
+
+
+def test_bad_probability():
+    with pytest.raises(ValueError, match="probability 1.5 is not a number in"):
+        binomial_table([0.1, 1.5])
+    with pytest.raises(ValueError, match="probability nan"):
+        binomial_table([np.nan])
 
 
 def test_inversion_matches_numpy_stream():
