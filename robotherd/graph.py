@@ -12,7 +12,8 @@ reaches from ``v`` with action ``a``; an action that has no edge at ``v`` leaves
   out-degree.
 
 Repulsion rates ``beta`` live beside the graph: :meth:`Graph.rates` checks one value or a per-edge mapping against
-the graph and returns :class:`EdgeRates`, the padded neighbour tables the count core samples from.
+the graph and returns :class:`EdgeRates`, the padded neighbour tables the count core samples from, with the
+binomial tables (:mod:`robotherd.sampling`) of their conditional probabilities.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from robotherd.sampling import BinomialTable, binomial_table
 
 __all__ = ["GRID_ACTIONS", "EdgeRates", "Graph", "from_adjacency", "grid", "load_graph"]
 
@@ -40,12 +43,23 @@ class EdgeRates:
             binomial in the sequential (exact) sampling of the multinomial ``(moves to u_1..u_K, stay)``.
         log_complement: ``(M, K)`` float64, ``log(1 - conditional)``, precomputed for the sampler (a logarithm per
             draw would cost as much as the draw).
+        sampler: the :class:`robotherd.sampling.BinomialTable` of the distinct values of ``conditional`` (one row
+            each, in increasing order, n = 0..256 trials; it does not depend on N).
+        sampler_row: ``(M, K)`` int64, the row of ``sampler`` holding ``conditional[v, k]``, padded 0.
     """
 
     neighbours: np.ndarray
     beta: np.ndarray
     conditional: np.ndarray
     log_complement: np.ndarray
+    sampler: BinomialTable
+    sampler_row: np.ndarray
+
+    @property
+    def kernel(self) -> tuple[np.ndarray, np.ndarray, BinomialTable]:
+        """``(neighbours, sampler_row, sampler)``: what the compiled repulsion (:func:`robotherd.swarm.repel`)
+        takes."""
+        return self.neighbours, self.sampler_row, self.sampler
 
     def as_dict(self) -> dict[tuple[int, int], float]:
         """The rates as a ``{(v, u): beta}`` mapping."""
@@ -130,7 +144,12 @@ class Graph:
             for k in range(len(nbrs)):
                 conditional[v, k] = rates[v, k] / left
                 left -= rates[v, k]
-        return EdgeRates(neighbours, rates, conditional, np.log1p(-conditional))
+        edge = neighbours >= 0
+        probabilities, rows = np.unique(conditional[edge], return_inverse=True)
+        sampler_row = np.zeros((m, k_max), dtype=np.int64)
+        sampler_row[edge] = rows
+        return EdgeRates(neighbours, rates, conditional, np.log1p(-conditional), binomial_table(probabilities),
+                         sampler_row)
 
     def to_dict(self) -> dict:
         """A JSON-ready description (adjacency with self-edges, and the grid shape if any)."""

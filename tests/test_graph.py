@@ -37,6 +37,12 @@ def test_rates_single_value_and_conditionals():
     np.testing.assert_allclose(rates.beta, 0.1)
     np.testing.assert_allclose(rates.conditional[:, 0], 0.1)
     np.testing.assert_allclose(rates.conditional[:, 1], 0.1 / 0.9)
+    # the sampler holds one table row per distinct conditional probability, whatever N
+    np.testing.assert_array_equal(rates.sampler.p, np.unique(rates.conditional))
+    np.testing.assert_array_equal(rates.sampler.p[rates.sampler_row], rates.conditional)
+    assert rates.sampler.start.shape == (2, 257)
+    neighbours, rows, table = rates.kernel
+    assert neighbours is rates.neighbours and rows is rates.sampler_row and table is rates.sampler
 
 
 def test_rates_mapping_per_edge():
@@ -45,6 +51,9 @@ def test_rates_mapping_per_edge():
     rates = g.rates(beta)
     assert rates.as_dict() == pytest.approx(beta)
     np.testing.assert_array_equal(rates.neighbours, [[1, -1], [0, 2], [1, -1]])
+    edge = rates.neighbours >= 0
+    np.testing.assert_array_equal(rates.sampler.p[rates.sampler_row][edge], rates.conditional[edge])
+    assert 0.0 not in rates.sampler.p  # no row for the padding
 
 
 @pytest.mark.parametrize(
