@@ -26,9 +26,9 @@ B = 1000
 
 
 @numba.njit(cache=True)
-def _single_loop(counts, leader, actions, move, stay, neighbours, conditional, log_complement, rng):
+def _single_loop(counts, leader, actions, move, stay, repulsion, rng):
     for a in actions:
-        leader = swarm.step_inplace(counts, leader, a, move, stay, neighbours, conditional, log_complement, rng)
+        leader = swarm.step_inplace(counts, leader, a, move, stay, repulsion, rng)
     return leader
 
 
@@ -49,8 +49,7 @@ def single_call(n, actions, rng):
 def single_loop(n, actions, rng):
     counts = _start(n)
     t = time.perf_counter()
-    _single_loop(counts, 0, actions, GRAPH.move, GRAPH.stay, RATES.neighbours, RATES.conditional,
-                 RATES.log_complement, rng)
+    _single_loop(counts, 0, actions, GRAPH.move, GRAPH.stay, RATES.kernel, rng)
     return len(actions) / (time.perf_counter() - t)
 
 

@@ -63,8 +63,7 @@ class EvaluationResult:
 
 @numba.njit(cache=True)
 def _evaluate_kernel(q, policy_d, epsilon, runs, max_iterations, initial, exact, target_counts, target_fractions,
-                     mu, task_d, move, stay, neighbours, conditional, log_complement, rng, iterations,
-                     terminated):
+                     mu, task_d, move, stay, repulsion, rng, iterations, terminated):
     m = initial.shape[0]
     n = 0
     for v in range(m):
@@ -79,7 +78,7 @@ def _evaluate_kernel(q, policy_d, epsilon, runs, max_iterations, initial, exact,
         k = 0
         while not done and k < max_iterations:
             a, _ = choose_action(q[f_index * m + leader], epsilon, rng)
-            leader = step_inplace(counts, leader, a, move, stay, neighbours, conditional, log_complement, rng)
+            leader = step_inplace(counts, leader, a, move, stay, repulsion, rng)
             k += 1
             if a == stay:
                 f_index = _f_index(counts, policy_d, n)

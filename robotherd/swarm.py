@@ -10,15 +10,18 @@ action ``a`` of the graph's table:
 
 The multinomial is drawn exactly as K sequential binomials, ``m_k ~ Bin(n_v - m_1 - ... - m_{k-1}, c_k)`` with
 ``c_k = beta_k / (1 - beta_1 - ... - beta_{k-1})`` (:attr:`EdgeRates.conditional`). Each binomial costs O(1) in
-its count (:mod:`robotherd.sampling`: inversion for small means, BTRS otherwise), so a step costs about the same
-for N = 10 or N = 10^6.
+its count (:func:`robotherd.sampling.tabulated_binomial`: one uniform inverted through the rates' tabulated CDF up
+to 256 trials, above that inversion for small means and BTRS otherwise), so a step costs about the same for N = 10
+or N = 10^6.
 
 The mean-field model (paper eq. 6) is the same step on fractions with the expected instead of the sampled moves:
 ``S'_u = S_u + beta_(v,u) S_v`` for the neighbours of ``v`` and ``S'_v = (1 - sum_u beta_(v,u)) S_v`` on Stay; it
 equals ``E[n'] / N`` of the DTMC step.
 
 Kernels are compiled with numba and draw from a ``numpy.random.Generator`` passed in, so the caller's generator
-advances exactly as it would in Python: one seed, one trajectory.
+advances exactly as it would in Python: one seed, one trajectory. They take the rates as the one tuple
+``repulsion = rates.kernel`` (:attr:`EdgeRates.kernel`); :func:`repel` and :func:`step_inplace` are inlined into
+the compiled loops that call them (the trainer's, the evaluator's, :func:`step_batch_inplace`).
 """
 
 from __future__ import annotations
@@ -27,40 +30,42 @@ import numba
 import numpy as np
 
 from robotherd.graph import EdgeRates, Graph
-from robotherd.sampling import binomial
+from robotherd.sampling import tabulated_binomial
 
 __all__ = ["mean_field_step", "mean_field_step_inplace", "step", "step_batch"]
 
 
-@numba.njit(cache=True)
-def repel(counts, vertex, neighbours, conditional, log_complement, rng):
-    """Repel the followers at ``vertex`` in place: the sequential-binomial multinomial draw described above."""
+@numba.njit(cache=True, inline="always")
+def repel(counts, vertex, repulsion, rng):
+    """Repel the followers at ``vertex`` in place: the sequential-binomial multinomial draw described above.
+
+    ``repulsion`` is :attr:`EdgeRates.kernel`, ``(neighbours, sampler_row, sampler)``.
+    """
+    neighbours, rows, table = repulsion
     remaining = counts[vertex]
-    for k in range(neighbours.shape[1]):
-        u = neighbours[vertex, k]
-        if u < 0 or remaining == 0:
-            break
-        moved = binomial(remaining, conditional[vertex, k], log_complement[vertex, k], rng)
-        counts[u] += moved
+    k = 0
+    while k < neighbours.shape[1] and neighbours[vertex, k] >= 0 and remaining > 0:  # faster inlined than for/break
+        moved = tabulated_binomial(remaining, rows[vertex, k], table, rng)
+        counts[neighbours[vertex, k]] += moved
         remaining -= moved
+        k += 1
     counts[vertex] = remaining
 
 
-@numba.njit(cache=True)
-def step_inplace(counts, leader, action, move, stay, neighbours, conditional, log_complement, rng):
+@numba.njit(cache=True, inline="always")
+def step_inplace(counts, leader, action, move, stay, repulsion, rng):
     """One DTMC step on a single swarm's ``counts`` (modified in place); returns the leader's new vertex."""
     if action == stay:
-        repel(counts, leader, neighbours, conditional, log_complement, rng)
+        repel(counts, leader, repulsion, rng)
         return leader
     return move[leader, action]
 
 
 @numba.njit(cache=True)
-def step_batch_inplace(counts, leaders, actions, move, stay, neighbours, conditional, log_complement, rng):
+def step_batch_inplace(counts, leaders, actions, move, stay, repulsion, rng):
     """One DTMC step of B independent swarms: ``counts`` (B, M) and ``leaders`` (B,) are modified in place."""
     for b in range(counts.shape[0]):
-        leaders[b] = step_inplace(counts[b], leaders[b], actions[b], move, stay, neighbours, conditional,
-                                  log_complement, rng)
+        leaders[b] = step_inplace(counts[b], leaders[b], actions[b], move, stay, repulsion, rng)
 
 
 @numba.njit(cache=True)
@@ -88,8 +93,7 @@ def step(
     new = _checked_counts(counts, graph, "counts")
     _check_index(leader, graph.n_vertices, "leader vertex", "vertices")
     _check_index(action, graph.n_actions, "action", "actions")
-    leader = step_inplace(new, int(leader), int(action), graph.move, graph.stay, rates.neighbours,
-                          rates.conditional, rates.log_complement, rng)
+    leader = step_inplace(new, int(leader), int(action), graph.move, graph.stay, rates.kernel, rng)
     return new, int(leader)
 
 
@@ -113,8 +117,7 @@ def step_batch(
         bad = (array < 0) | (array >= bound)
         if bad.any():
             raise ValueError(f"{name}[{int(np.argmax(bad))}] is {array[bad][0]}; {what} are 0..{bound - 1}")
-    step_batch_inplace(new, new_leaders, actions, graph.move, graph.stay, rates.neighbours, rates.conditional,
-                       rates.log_complement, rng)
+    step_batch_inplace(new, new_leaders, actions, graph.move, graph.stay, rates.kernel, rng)
     return new, new_leaders
 
 

@@ -23,10 +23,9 @@ Episodes and randomness
     epsilon > 0 or the greedy action is tied): ``X < epsilon`` picks action ``floor(A X / epsilon)``, otherwise the
     greedy action, ties broken by the ``floor(ties (X - epsilon) / (1 - epsilon))``-th tied action; given its branch
     each scaled ``X`` is uniform, so this is the usual rule. Epsilon is fixed per episode by the schedule
-    (:meth:`TrainConfig.epsilons`). The repulsion is the exact sequential-binomial multinomial of
-    :mod:`robotherd.swarm`; binomials of at most 256 trials are drawn by inverting a tabulated float64 CDF (one
-    uniform, no arithmetic; entries within about 2e-15 of the exact CDF, the tail beyond 1 - 2^-53 merged into the
-    last entry), larger ones by :func:`robotherd.sampling.binomial`.
+    (:meth:`TrainConfig.epsilons`). The repulsion is :func:`robotherd.swarm.repel`, inlined into the loop: the
+    exact sequential-binomial multinomial, binomials of at most 256 trials drawn with one uniform from the rates'
+    tabulated CDFs, larger ones by :func:`robotherd.sampling.binomial` (:mod:`robotherd.sampling`).
 
     One ``numpy.random.Generator`` (PCG64 from ``seed``) drives everything, and the compiled loop only stops at
     episode boundaries, so a run split into chunks, or interrupted and resumed from a :class:`TrainState` (which
@@ -57,8 +56,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from robotherd.sampling import binomial
-from robotherd.swarm import mean_field_step_inplace
+from robotherd.swarm import mean_field_step_inplace, repel
 from robotherd.task import HerdingTask
 
 __all__ = [
@@ -82,7 +80,6 @@ EPSILON_DECAYS = ("none", "linear", "exponential")
 MODELS = ("dtmc", "meanfield")
 MEANFIELD_HALF_TOLERANCE = 1e-9
 """A mean-field ``D S_v`` within this of a half ``k + 1/2`` rounds up, as the exact value at the half does."""
-_SAMPLER_TABLE_N = 256
 _INDEX_TABLE_N = 1 << 16
 MAX_TABLE_BYTES = 2 * 1024**3
 _CHECKPOINT_FORMAT = "robotherd-checkpoint"
@@ -460,16 +457,15 @@ def _fractions_terminal(fractions, n, sq, exact, target_counts, mu):
 
 @numba.njit(cache=True)
 def _train_chunk(q, sarsa, meanfield, alpha, gamma, epsilons, first, step_budget, max_iterations, initial, exact,
-                 target_counts, target_fractions, mu, D, move, stay, neighbours, conditional, log_complement, beta,
-                 f_table, sq_table, p_index, cdf, cdf_start, cdf_stop, rng, lengths):
+                 target_counts, target_fractions, mu, D, move, stay, repulsion, beta, f_table, sq_table, rng,
+                 lengths):
     """Run episodes ``first, first+1, ...`` until all are done or ``step_budget`` steps were spent (checked
     between episodes only); returns ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length.
 
     ``meanfield`` selects the mean-field dynamics on fractions instead of the sampled chain on counts."""
     m = initial.shape[0]
     n_actions = q.shape[1]
-    n_neighbours = neighbours.shape[1]
-    n_tab = cdf_start.shape[1] - 1
+    neighbours = repulsion[0]
     n = 0
     for v in range(m):
         n += initial[v]
@@ -514,27 +510,7 @@ def _train_chunk(q, sarsa, meanfield, alpha, gamma, epsilons, first, step_budget
                     f_index, sq = _observe_fractions(fractions, D, target_fractions)
                     done = _fractions_terminal(fractions, n, sq, exact, target_counts, mu)
                 else:
-                    # robotherd.swarm.repel (sequential binomials), with draws of at most n_tab trials by
-                    # inversion of tabulated CDFs; written out here, as helpers taking arrays would cost
-                    # reference counting on every step
-                    remaining = counts[leader]
-                    for j in range(n_neighbours):
-                        u = neighbours[leader, j]
-                        if u < 0 or remaining == 0:
-                            break
-                        if remaining <= n_tab:
-                            p = p_index[leader, j]
-                            i = cdf_start[p, remaining]
-                            last = cdf_stop[p, remaining] - 1
-                            x = rng.random()
-                            while i < last and x >= cdf[i]:
-                                i += 1
-                            moved = i - cdf_start[p, remaining]
-                        else:
-                            moved = binomial(remaining, conditional[leader, j], log_complement[leader, j], rng)
-                        counts[u] += moved
-                        remaining -= moved
-                    counts[leader] = remaining
+                    repel(counts, leader, repulsion, rng)
                     f_index, sq = _observe_counts(counts, n, D, f_table, sq_table, target_fractions)
                     if exact:
                         done = True
@@ -582,8 +558,7 @@ def _kernel_args(task: HerdingTask):
     target_counts = task.target_counts if task.target_counts is not None else np.zeros(task.n_vertices, np.int64)
     return (task.initial_counts.astype(np.int64), bool(task.exact), target_counts.astype(np.int64),
             task.target_fractions.astype(np.float64), float(task.mu), int(task.D), task.graph.move,
-            int(task.graph.stay), task.rates.neighbours, task.rates.conditional,
-            task.rates.log_complement)
+            int(task.graph.stay), task.rates.kernel)
 
 
 @numba.njit(cache=True)
@@ -602,65 +577,6 @@ def _index_tables(m, n, D, target_fractions):
     return f_table, sq_table
 
 
-@numba.njit(cache=True)
-def _binomial_cdfs(probabilities, n_max):
-    """CDFs of Bin(n, p) for each p and n = 0..n_max, concatenated: entries x = 0..L-1 with L the first x + 1 at
-    which the CDF reaches 1 - 2^-53 (the tail beyond, < 2^-53, goes to the last entry) or n + 1.
-
-    The pmf is the usual product recursion from the mode in long-double-free float64, each n's pmf normalized by
-    its (compensated) sum: relative error about 1e-15 per entry.
-    """
-    n_p = probabilities.shape[0]
-    start = np.zeros((n_p, n_max + 1), dtype=np.int64)
-    stop = np.zeros((n_p, n_max + 1), dtype=np.int64)
-    chunks = []
-    total = 0
-    for i in range(n_p):
-        p = probabilities[i]
-        for n in range(n_max + 1):
-            pmf = np.empty(n + 1)
-            mode = min(np.int64((n + 1) * p), n)
-            pmf[mode] = 1.0
-            r = p / (1.0 - p)
-            for x in range(mode + 1, n + 1):
-                pmf[x] = pmf[x - 1] * ((n - x + 1) * r) / x
-            for x in range(mode - 1, -1, -1):
-                pmf[x] = pmf[x + 1] * (x + 1) / ((n - x) * r)
-            norm = 0.0
-            comp = 0.0
-            for x in range(n + 1):  # Neumaier summation
-                t = norm + pmf[x]
-                if abs(norm) >= abs(pmf[x]):
-                    comp += (norm - t) + pmf[x]
-                else:
-                    comp += (pmf[x] - t) + norm
-                norm = t
-            norm += comp
-            cdf = np.empty(n + 1)
-            acc = 0.0
-            comp = 0.0
-            length = n + 1
-            for x in range(n + 1):
-                y = pmf[x] / norm - comp
-                t = acc + y
-                comp = (t - acc) - y
-                acc = t
-                cdf[x] = acc
-                if acc >= 1.0 - 2.0**-53:
-                    length = x + 1
-                    break
-            chunks.append(cdf[:length].copy())
-            start[i, n] = total
-            total += length
-            stop[i, n] = total
-    flat = np.empty(total)
-    for j in range(len(chunks)):
-        i = j // (n_max + 1)
-        n = j % (n_max + 1)
-        flat[start[i, n]:stop[i, n]] = chunks[j]
-    return flat, start, stop
-
-
 def _train_args(task: HerdingTask, model: str):
     """The task's arrays for :func:`_train_chunk`: :func:`_kernel_args` plus beta and the lookup tables."""
     base = _kernel_args(task)
@@ -669,12 +585,7 @@ def _train_args(task: HerdingTask, model: str):
         f_table, sq_table = _index_tables(m, n, int(task.D), task.target_fractions.astype(np.float64))
     else:
         f_table, sq_table = np.zeros((m, 0), np.int64), np.zeros((m, 0))
-    conditional = task.rates.conditional
-    probabilities, inverse = np.unique(conditional, return_inverse=True)
-    p_index = inverse.reshape(conditional.shape).astype(np.int64)
-    n_tab = min(n, _SAMPLER_TABLE_N) if model == "dtmc" else 0
-    cdf, cdf_start, cdf_stop = _binomial_cdfs(probabilities.astype(np.float64), n_tab)
-    return base + (task.rates.beta, f_table, sq_table, p_index, cdf, cdf_start, cdf_stop)
+    return base + (task.rates.beta, f_table, sq_table)
 
 
 def new_state(task: HerdingTask, config: TrainConfig) -> TrainState:

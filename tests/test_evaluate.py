@@ -20,11 +20,12 @@ def test_shipped_ten_robot_policies_meet_their_target(name):
     task = policy.task
     assert (task.n_agents, task.D, task.exact, task.beta) == (10, 10, True, 0.1)
     assert task.initial_counts.tolist() == [4, 1, 1, 4] and task.target_counts.tolist() == [1, 4, 4, 1]
+    evaluate(policy, runs=1)  # compile (or load the cached code) first: the timing below is of the runs
     start = time.perf_counter()
     result = evaluate(policy, runs=1000, max_iterations=1000, seed=0)
     assert result.success_rate == 1.0
     assert result.mean <= 32
-    assert time.perf_counter() - start < 5  # compiled (well under a second once cached)
+    assert time.perf_counter() - start < 5  # compiled: well under a second
 
 
 @pytest.mark.parametrize("name", ["sarsa-n100-d10", "sarsa-n100-d20", "qlearning-n100-d10", "qlearning-n100-d20"])

@@ -55,6 +55,7 @@ def _multinomial_p_value(outcomes, n=40, beta=0.1):
 
 
 def test_repulsion_matches_the_multinomial_and_tells_the_biased_sampler_apart():
+    # 40 followers: both binomials come from the rates' tabulated CDFs (at most 256 trials)
     ours = _stay_outcomes(_ours)
     assert ours.mean(axis=0) == pytest.approx([4.0, 4.0], abs=0.05)
     cov = np.cov(ours.T)
@@ -71,6 +72,18 @@ def test_batched_repulsion_has_the_same_law():
                                        rng)
     assert np.all(leaders == 0)
     assert _multinomial_p_value(counts[:, 1:3]) > 1e-3
+
+
+def test_repulsion_above_the_table_has_the_multinomial_moments():
+    # 1000 followers: the draws are above the tables' 256 trials (robotherd.sampling.binomial, BTRS)
+    rng = np.random.default_rng(5)
+    b = 40_000
+    counts, _ = swarm.step_batch(np.tile([1000, 0, 0, 0], (b, 1)), np.zeros(b), np.full(b, STAY), GRID, RATES, rng)
+    moved = counts[:, 1:3]
+    np.testing.assert_allclose(moved.mean(axis=0), [100, 100], atol=0.2)
+    cov = np.cov(moved.T)
+    np.testing.assert_allclose(np.diag(cov), [90, 90], rtol=0.03)  # n p (1 - p)
+    assert cov[0, 1] == pytest.approx(-10, abs=1.5)  # -n p^2
 
 
 def test_conservation_moves_and_edges():

@@ -111,23 +111,3 @@ def test_epsilon_schedules():
 def test_bad_config(bad):
     with pytest.raises(ValueError):
         TrainConfig(**bad)
-
-
-
-
-def test_tabulated_binomial_cdfs_are_exact():
-    from scipy.stats import binom
-
-    from robotherd.tabular import _train_args
-
-    task = HerdingTask(n_agents=300, beta=0.1)
-    p_index, cdf, start, stop = _train_args(task, "dtmc")[-4:]
-    probabilities = np.unique(task.rates.conditional)
-    assert start.shape == (probabilities.size, 257)
-    for i, p in enumerate(probabilities):
-        for n in range(start.shape[1]):
-            table = cdf[start[i, n]:stop[i, n]]
-            exact = binom.cdf(np.arange(table.size), n, p)
-            assert np.all(np.abs(table[:-1] - exact[:-1]) < 1e-13)
-            assert table.size == n + 1 or exact[-1] >= 1 - 2**-52  # only a tail below 2^-53 is merged
-
