@@ -104,8 +104,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                          args.episodes, args.max_iterations, args.seed, args.model)
     checkpoint = checkpoint_path(args.out)
     state = load_checkpoint(checkpoint, task, config) if args.resume else None
-    bar = cli.progress(config.episodes, "episode", config.algo, args.quiet, state.episode if state else 0)
-    with _Stop() as stop, bar:
+    # The handlers are in place before the bar shows: once "episode" is on stderr, a signal is a clean stop.
+    with _Stop() as stop, cli.progress(config.episodes, "episode", config.algo, args.quiet,
+                                       state.episode if state else 0) as bar:
         def progress(p: TrainProgress) -> bool:
             bar.set_postfix_str(f"recent length {p.recent_length:.1f}, {p.steps_per_second / 1e6:.2f} M steps/s",
                                 refresh=False)
