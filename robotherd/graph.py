@@ -3,7 +3,10 @@
 A graph has vertices ``0..M-1`` and directed edges; every vertex carries a self-edge (the paper's standing
 assumption) and the graph must be strongly connected. The leader's actions at a vertex are the moves along its
 out-edges plus ``Stay``; each graph precomputes them as an integer table ``move[v, a]`` (the vertex the leader
-reaches from ``v`` with action ``a``; an action that has no edge at ``v`` leaves the leader where it is).
+reaches from ``v`` with action ``a``; an action that has no edge at ``v`` leaves the leader where it is) and the
+table ``valid[v, a]`` of the actions available at ``v``, the paper's action set ``A_v`` (eq. 4): the moves along
+an out-edge of ``v`` and ``Stay``. A learner or a policy chooses only among ``A_v``; the environment still accepts
+every action and treats one outside ``A_v`` as a move that goes nowhere.
 
 * :func:`grid` builds the ``rows x cols`` grid numbered row-major from the top-left cell (the 2x2 grid is
   ``0 1 / 2 3``), 4-neighbourhood plus self-edges, with the actions ``Left, Right, Up, Down, Stay``.
@@ -21,6 +24,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -81,6 +85,10 @@ class Graph:
         n_vertices: M.
         neighbours: for each vertex, its out-neighbours other than itself, in increasing order.
         move: ``(M, A)`` int64, ``move[v, a]`` is the leader's vertex after action ``a`` at ``v``.
+        valid: ``(M, A)`` bool, read-only (a property): ``valid[v, a]`` iff action ``a`` is in the paper's
+            ``A_v`` (eq. 4), i.e. it moves the leader along an out-edge of ``v`` (``move[v, a] != v``) or is Stay.
+            On a grid the moves off the grid are not available (at the corner 0 of the 2x2 grid: Right, Down,
+            Stay); on a general graph ``Edge{k}`` is available iff ``k`` < the out-degree of ``v``.
         action_names: the A action names; the last one is always ``"Stay"``.
         shape: ``(rows, cols)`` for a grid, else None.
     """
@@ -94,6 +102,14 @@ class Graph:
     @property
     def n_actions(self) -> int:
         return len(self.action_names)
+
+    @cached_property
+    def valid(self) -> np.ndarray:
+        """``(M, A)`` bool, read-only: the actions available at each vertex (see the class docstring)."""
+        table = self.move != np.arange(self.n_vertices)[:, None]
+        table[:, self.stay] = True
+        table.setflags(write=False)
+        return table
 
     @property
     def stay(self) -> int:

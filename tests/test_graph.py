@@ -23,6 +23,16 @@ def test_grid_2x2_action_table():
     assert g.neighbours == ((1, 2), (0, 3), (0, 3), (1, 2))
 
 
+def test_grid_2x2_available_actions_are_the_paper_action_sets():
+    g = grid(2, 2)
+    available = {v: {GRID_ACTIONS[a] for a in np.flatnonzero(g.valid[v])} for v in range(4)}
+    assert available == {0: {"Right", "Down", "Stay"}, 1: {"Left", "Down", "Stay"}, 2: {"Right", "Up", "Stay"},
+                         3: {"Left", "Up", "Stay"}}
+    assert g.valid.dtype == np.bool_ and g.valid.shape == (4, 5) and not g.valid.flags.writeable
+    assert np.array_equal(g.valid, (g.move != np.arange(4)[:, None]) | (np.arange(5) == STAY))
+    assert grid(3, 4).valid[5].all()  # an inner cell has all four moves
+
+
 def test_grid_numbering_is_row_major_from_top_left():
     g = grid(3, 4)
     assert g.n_vertices == 12 and g.shape == (3, 4)
@@ -76,6 +86,7 @@ def test_general_graph_actions():
     g = from_adjacency([[0, 1, 2], [1, 0], [2, 1]])
     assert g.action_names == ("Edge0", "Edge1", "Stay")
     np.testing.assert_array_equal(g.move, [[1, 2, 0], [0, 1, 1], [1, 2, 2]])
+    np.testing.assert_array_equal(g.valid, [[True, True, True], [True, False, True], [True, False, True]])
     assert g.rates({(0, 1): 0.2, (0, 2): 0.3, (1, 0): 0.4, (2, 1): 0.1}).beta[0].sum() == pytest.approx(0.5)
 
 
