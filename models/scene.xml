@@ -18,8 +18,7 @@
   </visual>
 
   <asset>
-    <texture name="floor" type="2d" builtin="flat" width="512" height="512" rgb1="0.82 0.82 0.8"/>
-    <material name="floor" texture="floor" reflectance="0.05"/>
+    <material name="floor" rgba="0.82 0.82 0.8 1" specular="0.1"/>
     <!-- Projected light is matte: no specular highlight may wash out the cell tints. -->
     <material name="projection" specular="0" shininess="0"/>
   </asset>
@@ -43,8 +42,10 @@
     <light name="key" pos="0 -1 3" dir="0 0.3 -1" diffuse="0.3 0.3 0.3" specular="0.1 0.1 0.1" castshadow="true"/>
     <light name="fill" pos="0 1.5 2.5" dir="0 -0.4 -1" diffuse="0.15 0.15 0.15" specular="0.05 0.05 0.05" castshadow="false"/>
 
-    <!-- Floor: contact bit 2 (wheels and casters). -->
-    <geom name="floor" type="plane" size="2.2 1.6 0.05" material="floor" contype="0" conaffinity="2"
+    <!-- Floor: contact bit 2 (wheels and casters). The physical floor is a plane in group 3 (not drawn): MuJoCo draws a plane as a fine grid of quads, which
+      costs software GL more than the rest of the scene together; the box "floor_visual" (after the cells, so that
+      the depth test discards it under them) is what a camera sees. -->
+    <geom name="floor" type="plane" size="2.2 1.6 0.05" group="3" contype="0" conaffinity="2"
       condim="3" friction="1.0 0.005 0.0001"/>
 
     <!-- Walls: contact bit 4 (chassis), just outside the arena. -->
@@ -58,6 +59,10 @@
     <geom name="cell1" class="cell" pos="0.8 0.5 0.0002" rgba="0.7 0.88 0.72 1"/>
     <geom name="cell2" class="cell" pos="-0.8 -0.5 0.0002" rgba="0.7 0.8 0.95 1"/>
     <geom name="cell3" class="cell" pos="0.8 -0.5 0.0002" rgba="0.9 0.75 0.85 1"/>
+
+    <!-- The floor as cameras see it (the physical plane "floor" is not drawn). -->
+    <geom name="floor_visual" type="box" size="2.2 1.6 0.001" pos="0 0 -0.001" material="floor" contype="0"
+      conaffinity="0" group="1"/>
 
     <!-- Projected grid lines: the two splits and the arena border. -->
     <geom name="line_x0" class="line" size="0.006 1.0 0.0004" pos="0 0 0.0004"/>

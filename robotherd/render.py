@@ -12,7 +12,9 @@ backend that fails to start cannot be swapped inside one process), and raises :c
 install hint when neither starts. Shadows, reflections, the skybox and multisampling are switched off in the
 renderer's scene and context (software GL renders them slowly); the model itself is left as it is.
 
-The MP4 is written to a hidden temporary file beside the destination and renamed over it only when complete.
+The MP4 (libx264's ``ultrafast`` preset: encoding takes a fifth of the CPU of ``veryfast``, which the software
+renderer needs, for files about three times larger, some 2 MB a minute at 720p) is written to a hidden temporary
+file beside the destination and renamed over it only when complete.
 """
 
 from __future__ import annotations
@@ -116,7 +118,7 @@ class VideoRecorder:
         self._temp = Path(temp)
         self._writer = imageio.get_writer(self._temp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
                                           pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="error",
-                                          output_params=["-preset", "veryfast", "-crf", "23"])
+                                          output_params=["-preset", "ultrafast", "-crf", "23"])
         self._next_time = None
         self._last = None
         self._arena = None  # (state key, image) of the last arena render
