@@ -40,6 +40,12 @@ class HerdingEnv(gym.Env):
 
     A general graph has ``Edge0..Edge{K-1}`` (move along the k-th out-edge, if any) and ``Stay`` last.
 
+    Every action is accepted; one that has no edge at the leader's vertex (a move off the grid) leaves the leader
+    in place and moves no follower. The actions that do exist there, the paper's action set ``A_v``
+    (:attr:`robotherd.graph.Graph.valid`; at the corner 0 of the 2x2 grid Right, Down and Stay), are given as
+    ``info["action_mask"]``, Gymnasium's convention: ``env.action_space.sample(mask=info["action_mask"])`` draws
+    one of them.
+
     ## Observation space
 
     ``MultiDiscrete([D+1] * M + [M])``: the discretized fractions ``F_v = floor(D n_v / N + 1/2)`` and the
@@ -80,7 +86,17 @@ class HerdingEnv(gym.Env):
     | ``exact`` | False | terminate on the exact target counts instead (must be whole at N) |
     | ``render_mode`` | None | ``"ansi"`` (counts per cell as text) or ``"rgb_array"`` (cells, leader, bars) |
 
-    ``info`` holds ``counts``, ``fractions``, ``mse`` and ``leader`` after each reset and step.
+    ## Info
+
+    After each reset and step:
+
+    | key | value |
+    |---|---|
+    | ``counts`` | followers per vertex, int64 (M,) |
+    | ``fractions`` | ``counts / N`` |
+    | ``mse`` | ``mean_v (n_v/N - T_v)^2`` |
+    | ``leader`` | the leader's vertex |
+    | ``action_mask`` | np.int8 (A,): 1 where the action is available at the leader's vertex (``A_v``), else 0 |
     """
 
     metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
@@ -152,6 +168,7 @@ class HerdingEnv(gym.Env):
             "fractions": self.task.fractions(self.counts),
             "mse": self.task.mse(self.counts),
             "leader": self.leader,
+            "action_mask": self.task.graph.valid[self.leader].astype(np.int8),
         }
 
     def _cells(self) -> list[tuple[int, int]]:

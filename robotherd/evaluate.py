@@ -1,7 +1,9 @@
 """Evaluate a policy with the paper's test protocol on the count core, compiled.
 
 Each run starts from the task's initial counts with the leader at a uniformly random vertex and follows the
-policy (greedy by default, ties broken at random; epsilon-greedy with ``epsilon > 0``) until the terminal set
+policy (greedy by default, ties broken at random; epsilon-greedy with ``epsilon > 0``), choosing among the
+actions available at the leader's vertex (the paper's ``A_v``, :attr:`robotherd.graph.Graph.valid`) by the
+trainer's own rule (:func:`robotherd.tabular.choose_action`), until the terminal set
 (``MSE < mu`` or the exact target) or ``max_iterations``. The figures are over all runs, a run that did not
 terminate counting as ``max_iterations`` (so its mean is a lower bound when ``success_rate < 1``); ``std`` is the
 population standard deviation, ``p90`` numpy's linearly interpolated 90th percentile.
@@ -63,7 +65,7 @@ class EvaluationResult:
 
 @numba.njit(cache=True)
 def _evaluate_kernel(q, policy_d, epsilon, runs, max_iterations, initial, exact, target_counts, target_fractions,
-                     mu, task_d, move, stay, repulsion, rng, iterations, terminated):
+                     mu, task_d, move, stay, repulsion, options, n_options, rng, iterations, terminated):
     m = initial.shape[0]
     n = 0
     for v in range(m):
@@ -77,7 +79,7 @@ def _evaluate_kernel(q, policy_d, epsilon, runs, max_iterations, initial, exact,
         done = _is_terminal(counts, sq, exact, target_counts, mu)
         k = 0
         while not done and k < max_iterations:
-            a, _ = choose_action(q[f_index * m + leader], epsilon, rng)
+            a = choose_action(q, f_index * m + leader, options[leader], n_options[leader], epsilon, rng)
             leader = step_inplace(counts, leader, a, move, stay, repulsion, rng)
             k += 1
             if a == stay:

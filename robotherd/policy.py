@@ -112,19 +112,22 @@ class Policy:
     def act(self, counts, leader: int, rng: np.random.Generator | None = None, epsilon: float = 0.0):
         """The epsilon-greedy action at ``counts`` and ``leader``; returns ``(action, was_random)``.
 
-        The counts may sum to any N (the state is ``F_v = floor(D n_v / N + 1/2)`` with the policy's D). With
-        probability ``epsilon`` the action is uniform over the A actions (``was_random`` True); otherwise it is the
-        greedy one, ties broken uniformly with ``rng``, or the lowest tied action when ``rng`` is None.
+        The counts may sum to any N (the state is ``F_v = floor(D n_v / N + 1/2)`` with the policy's D). Only the
+        actions available at the leader's vertex are candidates (the paper's ``A_v``,
+        :attr:`robotherd.graph.Graph.valid`: a move off the grid is never chosen). With probability ``epsilon``
+        the action is uniform over them (``was_random`` True); otherwise it is the greedy one among them, ties
+        broken uniformly with ``rng``, or the lowest tied action when ``rng`` is None.
         """
         if not (0 <= epsilon <= 1):
             raise ValueError(f"epsilon is {epsilon!r}; it must be in [0, 1]")
         if epsilon > 0 and rng is None:
             raise ValueError("epsilon > 0 needs a numpy Generator rng")
         row = self.values(counts, leader)
-        n_actions = row.shape[0]
+        options = np.flatnonzero(self.task.graph.valid[leader])
         if epsilon > 0 and rng.random() < epsilon:
-            return int(rng.integers(n_actions)), True
-        best = np.flatnonzero(row == row.max())
+            return int(options[rng.integers(options.size)]), True
+        values = row[options]
+        best = options[values == values.max()]
         if rng is None or best.size == 1:
             return int(best[0]), False
         return int(best[rng.integers(best.size)]), False

@@ -336,9 +336,11 @@ def run_job(job: Job) -> dict:
 
 
 def trapped_states(q, graph) -> int:
-    """States where the greedy policy only ever moves the leader and never Stays: it moves off the grid (the
-    leader stays put, nothing changes) or around a cycle of cells, each time by a strict maximum (no tie to
-    break at random), so the fractions never change and a greedy test run that enters one never ends.
+    """States where the greedy policy only ever moves the leader and never Stays: among the actions available at
+    each cell (the paper's ``A_v``, :attr:`robotherd.graph.Graph.valid`, as the policy chooses) it moves the leader
+    around a cycle of cells, each time by a strict maximum (no tie to break at random), so the fractions never
+    change and a greedy test run that enters one never ends. (A move off the grid is never chosen, so standing
+    still by one is no trap.)
 
     Counted over the rows of the flat ``(n_states, A)`` table, by following each state's greedy moves for M
     steps (a path of M moves among M cells must close a cycle unless it reaches a Stay or a tie).
@@ -347,9 +349,11 @@ def trapped_states(q, graph) -> int:
 
     m, stay = graph.n_vertices, graph.stay
     flat = np.asarray(q).reshape(-1, graph.n_actions)
-    top = flat.max(axis=1)
-    greedy = flat.argmax(axis=1)
-    unique = (flat == top[:, None]).sum(axis=1) == 1
+    available = np.tile(graph.valid, (flat.shape[0] // m, 1))
+    masked = np.where(available, flat, -np.inf)
+    top = masked.max(axis=1)
+    greedy = masked.argmax(axis=1)
+    unique = (masked == top[:, None]).sum(axis=1) == 1
     base = np.arange(flat.shape[0]) // m * m  # row of leader 0 with the same fractions
     row = np.arange(flat.shape[0])
     trapped = np.ones(flat.shape[0], dtype=bool)

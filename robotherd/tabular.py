@@ -7,10 +7,15 @@ State and table
     order, row ``state_index(F, leader, D, M) = (sum_v F_v (D+1)^(M-1-v)) * M + leader`` holds the A action values;
     states that the counts cannot reach stay at 0. Tables over 2 GiB are refused.
 
-Updates, with reward ``R = -sum_v (n_v/N - T_v)^2`` observed after the step and ``Q(terminal, .) = 0``::
+Actions: the leader's action set at its vertex v is the paper's ``A_v`` (eq. 4; :attr:`robotherd.graph.Graph.valid`): the moves
+along an out-edge of v and Stay. On the 2x2 grid a corner has Right or Left, Down or Up, and Stay; a move off the
+grid is never chosen, so its table entries are never updated and stay 0.
 
-    SARSA (eq. 8)        Q(S,A) <- Q(S,A) + alpha [R + gamma Q(S',A')        - Q(S,A)]
-    Q-learning (eq. 9)   Q(S,A) <- Q(S,A) + alpha [R + gamma max_a Q(S',a)   - Q(S,A)]
+Updates, with reward ``R = -sum_v (n_v/N - T_v)^2`` observed after the step, ``v'`` the leader's vertex in ``S'``
+and ``Q(terminal, .) = 0``::
+
+    SARSA (eq. 8)        Q(S,A) <- Q(S,A) + alpha [R + gamma Q(S',A')                 - Q(S,A)]
+    Q-learning (eq. 9)   Q(S,A) <- Q(S,A) + alpha [R + gamma max_{a in A_v'} Q(S',a)  - Q(S,A)]
 
 SARSA draws ``A'`` from ``S'`` before it updates ``Q(S,A)`` and then takes ``A'``; Q-learning updates first and then
 draws its next action from the updated table (Sutton and Barto's boxed algorithms). On termination (``MSE < mu``
@@ -19,9 +24,10 @@ bootstraps as usual.
 
 Episodes and randomness
     Every episode starts from the task's initial counts with the leader at a vertex drawn uniformly
-    (``floor(M U)``, one uniform). Actions are epsilon-greedy with one uniform ``X`` per choice (drawn when
-    epsilon > 0 or the greedy action is tied): ``X < epsilon`` picks action ``floor(A X / epsilon)``, otherwise the
-    greedy action, ties broken by the ``floor(ties (X - epsilon) / (1 - epsilon))``-th tied action; given its branch
+    (``floor(M U)``, one uniform). Actions are epsilon-greedy over ``A_v`` with one uniform ``X`` per choice (drawn
+    when epsilon > 0 or the greedy action is tied): ``X < epsilon`` picks the ``floor(|A_v| X / epsilon)``-th
+    available action, otherwise the greedy one among ``A_v``, ties broken by the
+    ``floor(ties (X - epsilon) / (1 - epsilon))``-th tied action; given its branch
     each scaled ``X`` is uniform, so this is the usual rule. Epsilon is fixed per episode by the schedule
     (:meth:`TrainConfig.epsilons`). The repulsion is :func:`robotherd.swarm.repel`, inlined into the loop: the
     exact sequential-binomial multinomial, binomials of at most 256 trials drawn with one uniform from the rates'
@@ -308,69 +314,27 @@ def _uniform_int(k, rng):
     return np.int64(rng.random() * k)
 
 
-@numba.njit(cache=True)
-def _greedy(row, rng):
-    """Index of the largest value of ``row``; ties broken uniformly with one ``rng.integers`` draw."""
-    best = row[0]
-    first = 0
-    ties = 1
-    for a in range(1, row.shape[0]):
-        value = row[a]
-        if value > best:
-            best = value
-            first = a
-            ties = 1
-        elif value == best:
-            ties += 1
-    if ties == 1:
-        return first
-    pick = _uniform_int(ties, rng)
-    for a in range(first, row.shape[0]):
-        if row[a] == best:
-            if pick == 0:
-                return a
-            pick -= 1
-    return first
-
-
-@numba.njit(cache=True)
-def _greedy_first(row):
-    best = row[0]
-    first = 0
-    for a in range(1, row.shape[0]):
-        if row[a] > best:
-            best = row[a]
-            first = a
-    return first
-
-
-@numba.njit(cache=True)
-def choose_action(row, epsilon, rng):
-    """Epsilon-greedy over one table row; returns ``(action, was_random)``."""
-    if epsilon > 0.0 and rng.random() < epsilon:
-        return _uniform_int(row.shape[0], rng), True
-    return _greedy(row, rng), False
-
-
 @numba.njit(cache=True, inline="always")
 def _td_update(q, s, a, target, alpha):
     q[s, a] += alpha * (target - q[s, a])
 
 
 @numba.njit(cache=True, inline="always")
-def _row_max(q, s):
-    """``(max, first index of the max, number of ties, bit mask of the tied actions)`` of row ``s`` of ``q``."""
-    n_actions = q.shape[1]
-    best = q[s, 0]
-    first = 0
-    for b in range(1, n_actions):
+def _row_max(q, s, options, n_options):
+    """``(max, first index of the max, number of ties, bit mask of the tied actions)`` of row ``s`` of ``q`` over
+    the available actions ``options[:n_options]`` (increasing; the leader's ``A_v``, see :func:`action_options`)."""
+    first = options[0]
+    best = q[s, first]
+    for i in range(1, n_options):
+        b = options[i]
         value = q[s, b]
         if value > best:
             best = value
             first = b
     ties = 0
     mask = 0
-    for b in range(first, n_actions):
+    for i in range(n_options):
+        b = options[i]
         tied = q[s, b] == best
         ties += tied
         mask |= np.int64(tied) << b
@@ -378,25 +342,47 @@ def _row_max(q, s):
 
 
 @numba.njit(cache=True, inline="always")
-def _choose(x, epsilon, n_actions, first, ties, mask):
-    """Epsilon-greedy action from a row's :func:`_row_max` and one uniform ``x`` (drawn when epsilon > 0 or there
-    is a tie, else unused).
+def _choose(x, epsilon, options, n_options, first, ties, mask):
+    """Epsilon-greedy action among the available ``options[:n_options]`` from the row's :func:`_row_max` and one
+    uniform ``x`` (drawn when epsilon > 0 or there is a tie, else unused).
 
-    ``x < epsilon`` explores with action ``floor(A x / epsilon)``; otherwise the greedy action, a tie broken by the
-    ``floor(ties (x - epsilon) / (1 - epsilon))``-th tied action. Given its branch each scaled ``x`` is uniform on
-    [0, 1), so the law is the usual one (to within 2^-53 per value) and one uniform serves both choices.
+    ``x < epsilon`` explores with the ``floor(n_options x / epsilon)``-th available action; otherwise the greedy
+    one, a tie broken by the ``floor(ties (x - epsilon) / (1 - epsilon))``-th tied action. Given its branch each
+    scaled ``x`` is uniform on [0, 1), so the law is the usual one (to within 2^-53 per value) and one uniform
+    serves both choices.
     """
     if x < epsilon:
-        return min(np.int64(x / epsilon * n_actions), n_actions - 1)
+        return options[min(np.int64(x / epsilon * n_options), n_options - 1)]
     if ties == 1:
         return first
     pick = min(np.int64((x - epsilon) / (1.0 - epsilon) * ties), ties - 1)
-    for b in range(first, n_actions):
+    for i in range(n_options):
+        b = options[i]
         if (mask >> b) & 1:
             if pick == 0:
                 return b
             pick -= 1
     return first
+
+
+@numba.njit(cache=True, inline="always")
+def choose_action(q, s, options, n_options, epsilon, rng):
+    """Epsilon-greedy action at row ``s`` of the flat table among the available ``options[:n_options]``: the
+    rule of the trainer (:func:`_row_max` then :func:`_choose`, one uniform when epsilon > 0 or tied)."""
+    _, first, ties, mask = _row_max(q, s, options, n_options)
+    x = rng.random() if epsilon > 0.0 or ties > 1 else 1.0
+    return _choose(x, epsilon, options, n_options, first, ties, mask)
+
+
+def action_options(graph) -> tuple[np.ndarray, np.ndarray]:
+    """``(options, n_options)``: ``options[v, :n_options[v]]`` are the actions available at ``v``
+    (:attr:`robotherd.graph.Graph.valid`, the paper's ``A_v``) in increasing order, padded -1; int64."""
+    valid = graph.valid
+    options = np.full(valid.shape, -1, dtype=np.int64)
+    n_options = valid.sum(axis=1).astype(np.int64)
+    for v in range(valid.shape[0]):
+        options[v, : n_options[v]] = np.flatnonzero(valid[v])
+    return options, n_options
 
 
 @numba.njit(cache=True, inline="always")
@@ -457,14 +443,14 @@ def _fractions_terminal(fractions, n, sq, exact, target_counts, mu):
 
 @numba.njit(cache=True)
 def _train_chunk(q, sarsa, meanfield, alpha, gamma, epsilons, first, step_budget, max_iterations, initial, exact,
-                 target_counts, target_fractions, mu, D, move, stay, repulsion, beta, f_table, sq_table, rng,
-                 lengths):
+                 target_counts, target_fractions, mu, D, move, stay, repulsion, options, n_options, beta, f_table,
+                 sq_table, rng, lengths):
     """Run episodes ``first, first+1, ...`` until all are done or ``step_budget`` steps were spent (checked
     between episodes only); returns ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length.
 
-    ``meanfield`` selects the mean-field dynamics on fractions instead of the sampled chain on counts."""
+    ``meanfield`` selects the mean-field dynamics on fractions instead of the sampled chain on counts. Actions
+    are chosen, and Q-learning's max taken, among the leader's available ``options[v, :n_options[v]]`` only."""
     m = initial.shape[0]
-    n_actions = q.shape[1]
     neighbours = repulsion[0]
     n = 0
     for v in range(m):
@@ -498,9 +484,7 @@ def _train_chunk(q, sarsa, meanfield, alpha, gamma, epsilons, first, step_budget
         f_index = f_start
         sq = sq_start
         s = f_index * m + leader
-        best, first_best, ties, mask = _row_max(q, s)
-        x = rng.random() if epsilon > 0.0 or ties > 1 else 1.0
-        a = _choose(x, epsilon, n_actions, first_best, ties, mask)
+        a = choose_action(q, s, options[leader], n_options[leader], epsilon, rng)
         k = 0
         while True:
             done = False
@@ -528,10 +512,12 @@ def _train_chunk(q, sarsa, meanfield, alpha, gamma, epsilons, first, step_budget
             if done:
                 _td_update(q, s, a, reward, alpha)
                 break
-            best, first_best, ties, mask = _row_max(q, s2)
+            here = options[leader]
+            n_here = n_options[leader]
+            best, first_best, ties, mask = _row_max(q, s2, here, n_here)
             if sarsa:
                 x = rng.random() if epsilon > 0.0 or ties > 1 else 1.0
-                a2 = _choose(x, epsilon, n_actions, first_best, ties, mask)
+                a2 = _choose(x, epsilon, here, n_here, first_best, ties, mask)
                 _td_update(q, s, a, reward + gamma * q[s2, a2], alpha)
                 if k >= max_iterations:
                     break
@@ -540,9 +526,9 @@ def _train_chunk(q, sarsa, meanfield, alpha, gamma, epsilons, first, step_budget
                 if k >= max_iterations:
                     break
                 if s2 == s:  # the update changed the row the next action is chosen from
-                    best, first_best, ties, mask = _row_max(q, s2)
+                    best, first_best, ties, mask = _row_max(q, s2, here, n_here)
                 x = rng.random() if epsilon > 0.0 or ties > 1 else 1.0
-                a2 = _choose(x, epsilon, n_actions, first_best, ties, mask)
+                a2 = _choose(x, epsilon, here, n_here, first_best, ties, mask)
             s = s2
             a = a2
         lengths[e] = k
@@ -558,7 +544,7 @@ def _kernel_args(task: HerdingTask):
     target_counts = task.target_counts if task.target_counts is not None else np.zeros(task.n_vertices, np.int64)
     return (task.initial_counts.astype(np.int64), bool(task.exact), target_counts.astype(np.int64),
             task.target_fractions.astype(np.float64), float(task.mu), int(task.D), task.graph.move,
-            int(task.graph.stay), task.rates.kernel)
+            int(task.graph.stay), task.rates.kernel) + action_options(task.graph)
 
 
 @numba.njit(cache=True)

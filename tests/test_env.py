@@ -47,6 +47,21 @@ def test_reward_and_termination_at_the_exact_target():
     assert reward == 0 and terminated and info["leader"] == 0
 
 
+def test_action_mask_is_the_leaders_action_set():
+    env = HerdingEnv(n_agents=10, exact=True)
+    _, info = env.reset(seed=0, options={"leader": 0})
+    assert info["action_mask"].dtype == np.int8
+    np.testing.assert_array_equal(info["action_mask"], [0, 1, 0, 1, 1])  # Right, Down, Stay at the top left
+    _, _, _, _, info = env.step(3)  # Down to vertex 2
+    np.testing.assert_array_equal(info["action_mask"], [0, 1, 1, 0, 1])  # Right, Up, Stay at the bottom left
+    _, _, _, _, info = env.step(0)  # Left off the grid: accepted, nothing happens
+    assert info["leader"] == 2
+    for _ in range(50):
+        action = env.action_space.sample(mask=info["action_mask"])
+        assert env.task.graph.valid[info["leader"], action]
+        _, _, _, _, info = env.step(action)
+
+
 def test_terminated_iff_task_is_terminal():
     env = HerdingEnv(n_agents=10, exact=True)
     env.reset(seed=5)

@@ -40,11 +40,22 @@ def test_short_training_reaches_the_exact_target():
     task = HerdingTask(n_agents=10, D=10, exact=True)
     start = time.perf_counter()
     config = TrainConfig(algo="qlearning", alpha=0.1, gamma=0.99, epsilon=0.3, epsilon_decay="linear",
-                         epsilon_min=0.0, episodes=50_000, seed=0)
+                         epsilon_min=0.0, episodes=100_000, seed=0)
     result = train(task, config)
     ev = evaluate(Policy(result.q, task), runs=300, seed=1)
     assert time.perf_counter() - start < 30
     assert ev.success_rate >= 0.95 and np.median(ev.iterations) < 60
+
+
+def test_moves_off_the_grid_are_never_chosen():
+    # Every move off the grid has the strict maximum: greedy over all five actions would stand still for ever.
+    # Among the available actions every row is a tie, so the leader walks and stays at random and gets there.
+    task = HerdingTask(n_agents=100, D=10, mu=0.0025)
+    q = np.zeros((11,) * 4 + (4, 5))
+    q[..., ~task.graph.valid] = 1.0
+    for epsilon in (0.0, 0.5):
+        result = evaluate(Policy(q, task), runs=200, seed=0, epsilon=epsilon)
+        assert result.success_rate > 0.5  # about 0.8 within the 1000 iterations; 0 if a move off the grid were taken
 
 
 def test_deterministic_and_figures_consistent():

@@ -141,19 +141,21 @@ def test_write_is_atomic(saved, task, monkeypatch):
     assert path.read_bytes() == before and [p.name for p in path.parent.iterdir()] == ["p.npz"]
 
 
-def test_act(task):
+def test_act_chooses_among_the_available_actions(task):
     q = np.zeros(table_shape(task))
     f = (2 * task.D * np.array([4, 1, 1, 4]) + 10) // 20
-    q[tuple(f) + (2,)] = [0, 0, 1, 1, 0]
+    # Leader at 2 (bottom left): Left and Down are off the grid, so their larger values do not count;
+    # Right (1) and Up (2) tie among the available Right, Up, Stay.
+    q[tuple(f) + (2,)] = [3, 1, 1, 3, 0]
     policy = Policy(q, task)
-    assert policy.act([4, 1, 1, 4], 2) == (2, False)
+    assert policy.act([4, 1, 1, 4], 2) == (1, False)
     # Any N: 40 robots with the same fractions see the same state.
-    assert policy.act([16, 4, 4, 16], 2) == (2, False)
+    assert policy.act([16, 4, 4, 16], 2) == (1, False)
     rng = np.random.default_rng(0)
     picks = {policy.act([4, 1, 1, 4], 2, rng)[0] for _ in range(50)}
-    assert picks == {2, 3}
+    assert picks == {1, 2}
     actions = [policy.act([4, 1, 1, 4], 2, rng, epsilon=1.0) for _ in range(50)]
-    assert all(r for _, r in actions) and len({a for a, _ in actions}) == 5
+    assert all(r for _, r in actions) and {a for a, _ in actions} == {1, 2, 4}
     with pytest.raises(ValueError):
         policy.act([4, 1, 1, 4], 2, epsilon=0.5)
     with pytest.raises(ValueError):

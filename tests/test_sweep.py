@@ -64,12 +64,13 @@ def test_parse_set_types_ranges_and_the_train_token():
 
 def test_trapped_states_are_greedy_move_loops_without_a_stay_or_a_tie():
     q = np.zeros((2, 4, 5))  # two fraction rows x 4 leader cells x (Left, Right, Up, Down, Stay) on the 2x2 grid
-    q[0, 0] = [1, 0, 0, 0, -1]  # Left off the grid from cell 0: stuck
+    q[0, 0] = [1, 0, 0, 0, -1]  # Left is off the grid from cell 0, never chosen: Right and Down tie, it escapes
     q[0, 1] = [0, 0, 0, 0, 1]  # Stay: fine
     q[0, 2], q[0, 3] = [0, 1, 0, 0, -1], [1, 0, 0, 0, -1]  # Right 2 -> 3, Left 3 -> 2: a cycle
     q[1, 0], q[1, 1] = [0, 1, 0, 0, 0], [0, 0, 0, 0, 1]  # Right 0 -> 1, then Stay: fine
-    q[1, 2] = [1, 1, 0, 0, 0]  # a tie is broken at random: it escapes
-    assert trapped_states(q, grid(2, 2)) == 3
+    q[1, 2] = [1, 1, 0, 0, 0]  # Left is off the grid; Right is the strict max among Right, Up, Stay: 2 -> 3,
+    q[1, 3] = [0, 0, 0, 0, 0]  # where Left, Up and Stay tie: broken at random, it escapes
+    assert trapped_states(q, grid(2, 2)) == 2  # the cycle 2 <-> 3 of row 0
 
 
 def _check_outputs(outcome, out, jobs):

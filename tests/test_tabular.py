@@ -17,31 +17,36 @@ def test_one_update_differs_as_the_two_rules_say():
     task = _tiny_task()
     shape = table_shape(task)
     assert shape == (3, 3, 2, 5)
+    # On the 1x2 grid vertex 0 has Right (1) and Stay (4), vertex 1 has Left (0) and Stay: the rest are moves
+    # off the grid, given the largest value (50) here to show they are neither chosen nor maxed over.
+    move_of = {0: 1, 1: 0}
     results = {}
     for algo in ("sarsa", "qlearning"):
         config = TrainConfig(algo=algo, alpha=0.5, gamma=0.9, epsilon=0.0, episodes=1, max_iterations=1, seed=0)
         state = new_state(task, config)
         q = state.q.reshape(shape)
-        # Leader at 0 or 1 with all counts at vertex 0: make Left (0) greedy there, and give the next states
-        # rows with a distinct max (7) and a distinct value for action 0 (-3).
-        q[2, 0, :, :] = [-10, -20, -20, -20, -20]
-        q[2, 0, :, 0] = 1.0
+        # With all counts at vertex 0, make the move greedy at either leader vertex; give the other states rows
+        # with a distinct max.
         for f in np.ndindex(3, 3):
-            if f != (2, 0):
-                q[f[0], f[1], :, :] = [-3.0, 7.0, -4.0, -4.0, -4.0]
-        q[2, 0, :, 1:] = [-20.0, -20.0, -20.0, -20.0]
+            q[f[0], f[1], :, :] = [-3.0, 7.0, -4.0, -4.0, -4.0]
+        q[2, 0, :, :] = 50.0
+        for leader, a in move_of.items():
+            q[2, 0, leader, [a, 4]] = [1.0 + leader, -20.0]
         results[algo] = (q.copy(), train(task, config, state=state))
-    # Left moves no follower: S' = ((2, 0), leader 0), R = -(0.5^2 + 0.5^2) = -0.5; greedy A' = Left (value 1).
+    # The move changes no count: S' = ((2, 0), the other vertex), R = -(0.5^2 + 0.5^2) = -0.5; greedy A' = the
+    # move there, which is also the max over the available actions there.
     r = -0.5
     for algo, (before, result) in results.items():
         changed = np.argwhere(result.q != before)
         assert len(changed) == 1
         f0, f1, leader, action = changed[0]
-        assert (f0, f1, action) == (2, 0, 0)
-        old = before[2, 0, leader, 0]
-        nxt = before[2, 0, 0, :]  # Left from leader 0 or 1 ends at vertex 0
-        target = r + 0.9 * (nxt[0] if algo == "sarsa" else nxt.max())
-        assert result.q[2, 0, leader, 0] == pytest.approx(old + 0.5 * (target - old))
+        assert (f0, f1, action) == (2, 0, move_of[leader])
+        old = before[2, 0, leader, action]
+        nxt = before[2, 0, 1 - leader, :]
+        available = nxt[[move_of[1 - leader], 4]]
+        target = r + 0.9 * (nxt[move_of[1 - leader]] if algo == "sarsa" else available.max())
+        assert result.q[2, 0, leader, action] == pytest.approx(old + 0.5 * (target - old))
+        assert target == pytest.approx(r + 0.9 * (2.0 - leader))  # not 50: moves off the grid do not count
     assert results["sarsa"][1].steps == results["qlearning"][1].steps == 1
 
 
@@ -111,3 +116,13 @@ def test_epsilon_schedules():
 def test_bad_config(bad):
     with pytest.raises(ValueError):
         TrainConfig(**bad)
+
+
+@pytest.mark.parametrize("algo", ["sarsa", "qlearning"])
+@pytest.mark.parametrize("model", ["dtmc", "meanfield"])
+def test_only_the_available_actions_are_learned(algo, model):
+    task = HerdingTask(n_agents=10, D=10, exact=True)
+    result = train(task, TrainConfig(algo=algo, model=model, epsilon=0.5, episodes=300, seed=2))
+    valid = task.graph.valid
+    assert np.all(result.q[..., ~valid] == 0)  # moves off the grid: never taken, never updated
+    assert np.count_nonzero(result.q[..., valid]) > 0
