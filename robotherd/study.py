@@ -361,7 +361,7 @@ def report_markdown(data: Mapping[str, Sequence[dict]]) -> str:
         traps = sorted({r["job"]: r["trapped_states"] for r in rows if "trapped_states" in r}.values())
         if traps:
             lines += [(f"{sum(t > 0 for t in traps)} of its {len(traps)} policies have *trapped states*, where the "
-                       "greedy action is a move by a strict maximum that leads off the grid (nothing changes) or "
+                       "greedy actions, each a move by a strict maximum among the cell's available actions, lead "
                        "around a cycle of cells without a Stay, so a test run that enters one never ends "
                        f"(median {traps[len(traps) // 2]}, at most {traps[-1]} such states per policy)."), ""]
         lines += _claims(checks)
