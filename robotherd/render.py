@@ -47,7 +47,7 @@ def choose_gl_backend() -> str:
         raise RenderError("choose_gl_backend() must run before mujoco is imported")
     chosen = os.environ.get("MUJOCO_GL")
     for backend in [chosen] if chosen else ["egl", "osmesa"]:
-        env = dict(os.environ, MUJOCO_GL=backend)
+        env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)  # PyOpenGL must agree with MuJoCo
         probe = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True)
         if probe.returncode == 0:
             if backend != "egl" and not chosen:

@@ -25,7 +25,7 @@ def test_parse_size_rejects(text, message):
 
 def _choose(env_value):
     code = "from robotherd import render; print(render.choose_gl_backend())"
-    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
     if env_value is not None:
         env["MUJOCO_GL"] = env_value
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
