@@ -22,10 +22,11 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from robotherd.files import temporary_beside
 
 __all__ = ["RenderError", "VideoRecorder", "choose_gl_backend", "parse_size"]
 
@@ -109,13 +110,7 @@ class VideoRecorder:
                      mujoco.mjtRndFlag.mjRND_SKYBOX):
             self._renderer.scene.flags[flag] = 0
         self._camera = self._top_view(mujoco, model, testbed.data)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        handle, temp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".partial.mp4", dir=self.path.parent)
-        os.close(handle)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(temp, 0o666 & ~umask)  # mkstemp makes it private; the video is an ordinary file
-        self._temp = Path(temp)
+        self._temp = temporary_beside(self.path, ".partial.mp4")  # ffmpeg writes it; close() renames it
         self._writer = imageio.get_writer(self._temp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
                                           pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="error",
                                           output_params=["-preset", "ultrafast", "-crf", "23"])

@@ -79,6 +79,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from robotherd import cli
+from robotherd.files import atomic_write
 from robotherd.study import REPORTED, figure_png, report_markdown
 from robotherd.tabular import ALGORITHMS, EPSILON_DECAYS, MODELS, TrainConfig
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
@@ -376,23 +377,6 @@ def _warm_up() -> int:
 # ---------------------------------------------------------------- files
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _job_file(out: Path, job: Job) -> Path:
     return out / "jobs" / f"{job.id}.json"
 
@@ -422,8 +406,8 @@ def _store(out: Path, job: Job, record: dict, previous: dict | None) -> dict:
         # of the sweeps that made it do not change, and add the new test Ns
         record["training"] = previous["training"]
         record["evaluations"] = record["evaluations"] | previous.get("evaluations", {})
-    _atomic_write(_policy_file(out, job), data)
-    _atomic_write(_job_file(out, job), (json.dumps(record, indent=1, sort_keys=True) + "\n").encode())
+    atomic_write(_policy_file(out, job), data)
+    atomic_write(_job_file(out, job), (json.dumps(record, indent=1, sort_keys=True) + "\n").encode())
     return record
 
 
@@ -451,7 +435,7 @@ def _write_csv(path: Path, rows: Sequence[dict]) -> None:
     writer.writeheader()
     for row in rows:
         writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
-    _atomic_write(path, buffer.getvalue().encode())
+    atomic_write(path, buffer.getvalue().encode())
 
 
 def read_csv(path: str | Path) -> list[dict]:
@@ -615,7 +599,7 @@ def _run_on_dask(todo, out: Path, records: dict, scheduler, workers, make_bar, o
 def write_figure(rows: Sequence[dict], path: str | Path, kind: str) -> Path:
     """Write the paper's figure ``kind`` of ``rows`` (:func:`robotherd.study.figure_png`) as a PNG, atomically."""
     path = Path(path)
-    _atomic_write(path, figure_png(rows, kind, _JOB_FIELDS))
+    atomic_write(path, figure_png(rows, kind, _JOB_FIELDS))
     return path
 
 
@@ -624,7 +608,7 @@ def write_report(results: str | Path) -> Path:
     results = Path(results)
     data = {name: read_csv(results / f"{name}.csv") for name in REPORTED if (results / f"{name}.csv").is_file()}
     path = results / "report.md"
-    _atomic_write(path, report_markdown(data).encode())
+    atomic_write(path, report_markdown(data).encode())
     return path
 
 

@@ -52,8 +52,6 @@ Mean-field model (``TrainConfig(model="meanfield")``, paper eq. 6 and its conclu
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -62,6 +60,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from robotherd.files import atomic_file
 from robotherd.swarm import mean_field_step_inplace, repel
 from robotherd.task import HerdingTask
 
@@ -658,22 +657,9 @@ def checkpoint_path(out: str | Path) -> Path:
 
 
 def atomic_savez(path: str | Path, **arrays) -> None:
-    """Write ``arrays`` to ``path`` as a compressed .npz through a temporary file and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez_compressed(handle, **arrays)
-            handle.flush()
-            os.fsync(handle.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``arrays`` to ``path`` as a compressed .npz, atomically (:mod:`robotherd.files`)."""
+    with atomic_file(path) as handle:
+        np.savez_compressed(handle, **arrays)
 
 
 def save_checkpoint(path: str | Path, state: TrainState, task: HerdingTask, config: TrainConfig) -> None:
