@@ -4,6 +4,7 @@ Run: ``.venv/bin/python benchmarks/bench_optimal.py`` (one core; about two minut
 process so that its peak resident memory (``resource.getrusage`` max RSS) is its own.
 """
 
+import argparse
 import json
 import resource
 import subprocess
@@ -39,7 +40,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 3:
+    if len(sys.argv) == 3 and sys.argv[1].isdigit():  # one setting, in its own process (see main)
         child(int(sys.argv[1]), None if sys.argv[2] == "None" else float(sys.argv[2]))
     else:
+        argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args()
         main()
