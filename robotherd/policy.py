@@ -14,7 +14,7 @@ A policy file ``NAME.npz`` (numpy's zip format, compressed, read with ``allow_pi
 :func:`load_policy` checks all of it and raises one ``ValueError`` naming the problem. :func:`save_policy` writes
 through a temporary file and ``os.replace``, so a reader never sees half a file.
 
-Names: ``load_policy("sarsa")`` reads ``policies/sarsa.npz`` of the repository; anything containing a path
+Names: ``load_policy("sarsa")`` reads the shipped ``robotherd/policies/sarsa.npz`` (package data); anything containing a path
 separator or ending in ``.npz``, or an existing file, is read as a path.
 """
 
@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 import robotherd
+from robotherd.files import package_data
 from robotherd.graph import from_adjacency, grid
 from robotherd.tabular import _f_index_of, atomic_savez, table_shape
 from robotherd.task import HerdingTask
@@ -39,7 +40,8 @@ __all__ = ["POLICY_ALGORITHMS", "POLICY_DIR", "Policy", "load_policy", "policy_n
            "save_policy", "task_from_dict"]
 
 POLICY_ALGORITHMS = ("sarsa", "qlearning", "value-iteration")
-POLICY_DIR = Path(robotherd.__file__).resolve().parent.parent / "policies"
+POLICY_DIR = package_data("policies")
+"""Folder of the shipped policies (package data)."""
 FORMAT = "robotherd-policy"
 FORMAT_VERSION = 1
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -191,7 +193,7 @@ def save_policy(path: str | Path, q: np.ndarray, task: HerdingTask, algorithm: s
 
 
 def policy_names() -> list[str]:
-    """Names of the shipped policies (``policies/*.npz``)."""
+    """Names of the shipped policies (``robotherd/policies/*.npz``)."""
     return sorted(p.stem for p in POLICY_DIR.glob("*.npz") if not p.name.endswith(".checkpoint.npz"))
 
 

@@ -1,7 +1,8 @@
 """The MuJoCo testbed: ten GRITS-like robots in the Robotarium arena, a projected grid and leader.
 
-The scene (``models/scene.xml``) holds the arena, the projections and the cameras; ``models/robot.xml`` is loaded
-once and copies are attached with ``mujoco.MjSpec`` at the initial poses, with the name prefixes ``robot0/`` ...
+The scene (``robotherd/models/scene.xml``, package data) holds the arena, the projections and the cameras;
+``robotherd/models/robot.xml`` is loaded once and copies are attached with ``mujoco.MjSpec`` at the initial poses,
+with the name prefixes ``robot0/`` ...
 Everything is addressed by name (``robot3/chassis``, ``robot3/left``, ``leader``).
 
 Timing: one control period is 0.033 s = 5 physics steps of 0.0066 s (implicitfast integrator). Poses are read from
@@ -30,7 +31,6 @@ and measures, at every period, what the Robotarium judges:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 import mujoco
@@ -39,9 +39,10 @@ import numpy as np
 from robotherd.barriers import ARENA, BarrierCertificate, BarrierConfig
 from robotherd.control import (PROJECTION_DISTANCE, WHEEL_SPEED_LIMIT, position_controller, projected_points,
                                right_hand_rule, saturate_wheels)
+from robotherd.files import package_data
 
 __all__ = [
-    "MODELS",
+    "MJCF_DIR",
     "CONTROL_PERIOD",
     "BODY_RADIUS",
     "MAX_ROBOTS",
@@ -52,8 +53,8 @@ __all__ = [
     "build_model",
 ]
 
-MODELS = Path(__file__).resolve().parent.parent / "models"
-"""Folder of robot.xml and scene.xml."""
+MJCF_DIR = package_data("models")
+"""Folder of the MJCF files robot.xml and scene.xml (package data)."""
 CONTROL_PERIOD = 0.033
 """Control period, s."""
 BODY_RADIUS = 0.055
@@ -72,8 +73,8 @@ LEADER_COLORS = {"stay": (0.9, 0.12, 0.1, 0.85), "move": (0.2, 0.35, 0.95, 0.85)
 
 def build_model(initial: np.ndarray) -> mujoco.MjModel:
     """Compile the scene with one robot attached per row of ``initial`` (x m, y m, heading rad)."""
-    scene = mujoco.MjSpec.from_file(str(MODELS / "scene.xml"))
-    robot = mujoco.MjSpec.from_file(str(MODELS / "robot.xml"))
+    scene = mujoco.MjSpec.from_file(str(MJCF_DIR / "scene.xml"))
+    robot = mujoco.MjSpec.from_file(str(MJCF_DIR / "robot.xml"))
     for i, (x, y, heading) in enumerate(initial):
         frame = scene.worldbody.add_frame(pos=[x, y, 0.0],
                                           quat=[np.cos(heading / 2), 0.0, 0.0, np.sin(heading / 2)])

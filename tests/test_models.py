@@ -4,12 +4,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from robotherd.testbed import MODELS, Testbed
+from robotherd.testbed import MJCF_DIR, Testbed
 
 
 @pytest.mark.parametrize("name", ["robot.xml", "scene.xml"])
 def test_model_compiles_and_steps_without_warnings(name):
-    model = mujoco.MjModel.from_xml_path(str(MODELS / name))
+    model = mujoco.MjModel.from_xml_path(str(MJCF_DIR / name))
     data = mujoco.MjData(model)
     data.ctrl[:] = 0.5 * model.actuator_ctrlrange[:, 1] if model.nu else 0.0
     mujoco.mj_step(model, data, nstep=int(round(2.0 / model.opt.timestep)))
@@ -45,15 +45,15 @@ def test_robot_names_and_limits():
 
 
 def test_casters_are_frictionless_against_the_floor():
-    model = mujoco.MjModel.from_xml_path(str(MODELS / "robot.xml"))
-    floor_priority = mujoco.MjModel.from_xml_path(str(MODELS / "scene.xml")).geom("floor").priority[0]
+    model = mujoco.MjModel.from_xml_path(str(MJCF_DIR / "robot.xml"))
+    floor_priority = mujoco.MjModel.from_xml_path(str(MJCF_DIR / "scene.xml")).geom("floor").priority[0]
     for name in ("front_caster", "back_caster"):
         caster = model.geom(name)
         assert caster.priority[0] > floor_priority and caster.condim[0] == 1
 
 
 def test_scene_projections_are_visual_only_and_cameras_exist():
-    model = mujoco.MjModel.from_xml_path(str(MODELS / "scene.xml"))
+    model = mujoco.MjModel.from_xml_path(str(MJCF_DIR / "scene.xml"))
     visual = [f"cell{k}" for k in range(4)] + ["line_x0", "line_y0", "leader"]
     for name in visual:
         geom = model.geom(name)
