@@ -27,15 +27,23 @@ The chain from a goal to the wheels (the Robotarium's):
        w_i <- w_i * min(1, w_max / max(|w_left|, |w_right|))
 
 Deadlock: a barrier certificate stops two robots that meet head-on on the line between them (the QP's solution
-is symmetric, so neither gives way). ``right_hand_rule`` breaks that symmetry the way road traffic does: near
-another robot each nominal velocity is turned clockwise, so robots pass each other on the right. The rule is
-deterministic, identical for all robots, and vanishes when nobody is near::
+is symmetric, so neither gives way). ``right_hand_rule`` is the deadlock breaker: it detects the configuration that
+leads to such a stall from the state, and breaks its symmetry the way road traffic does, turning the nominal
+velocity clockwise so that robots pass each other on the right. A robot ``i`` is *blocked* when another projected
+point lies ahead of it (in the half-plane its nominal velocity ``u_i`` points into) closer than ``rho``, and it is
+still on its way (its centre more than ``2 e`` from its goal, ``e`` the settle radius)::
 
        u_i <- Rot(-phi_i) u_i,   phi_i = phi_max * clip((rho - s_i) / (rho - r), 0, 1)
+                                              * clip((|g_i - c_i| - e) / e, 0, 1)
 
-with ``s_i`` the distance from ``p_i`` to the nearest other projected point, ``r`` the barrier's safety radius
-and ``rho`` the distance where the turn starts. As long as ``phi_max < 90 deg`` the turned field still has
-positive inner product with ``g_i - c_i``, so a robot still converges to its goal (on a gentle spiral).
+with ``s_i`` the distance from ``p_i`` to the nearest projected point ahead of it, ``r`` the barrier's safety
+radius and ``rho`` the distance where the turn starts. The rule is deterministic, identical for all robots, and
+vanishes when nobody is ahead or within ``e`` of the goal. The last factor matters: a turned field around a goal
+with a neighbour parked nearby makes a unicycle, whose point ``p = c + d e(theta)`` leads its centre, circle its
+goal for ever at about 1.5 cm and 0.011 m/s (never "stopped"; the 11 robot-iterations not arrived of sarsa seed 27
+were such orbits), so close to the goal the plain position controller, which converges, takes over. As long as
+``phi_max < 90 deg`` the turned field still has positive inner product with ``g_i - c_i``, so a robot keeps
+approaching its goal.
 """
 
 from __future__ import annotations
@@ -136,21 +144,25 @@ def saturate_wheels(wheels: np.ndarray, limit: float = WHEEL_SPEED_LIMIT) -> tup
     return wheels * scale[:, None], saturated
 
 
-def right_hand_rule(u: np.ndarray, points: np.ndarray, max_angle: float = np.deg2rad(40.0),
-                    onset: float = 0.45, safety_radius: float = 0.17) -> np.ndarray:
-    """Turn each nominal velocity clockwise by ``phi_i`` near other robots (see the module docstring).
+def right_hand_rule(u: np.ndarray, points: np.ndarray, goal_distance: np.ndarray,
+                    max_angle: float = np.deg2rad(40.0), onset: float = 0.45, safety_radius: float = 0.17,
+                    settle_radius: float = 0.05) -> np.ndarray:
+    """Turn each blocked robot's nominal velocity clockwise by ``phi_i`` (see the module docstring).
 
-    u: (n, 2) nominal velocities, m/s. points: (n, 2) projected points, m. max_angle: phi_max, rad (< pi/2).
-    onset: rho, m, the nearest-neighbour distance where the turn starts; full turn at ``safety_radius`` r, m.
-    Returns the turned velocities (n, 2), m/s; their lengths are unchanged.
+    u: (n, 2) nominal velocities, m/s. points: (n, 2) projected points, m. goal_distance: (n,) distance from each
+    centre to its goal, m. max_angle: phi_max, rad (< pi/2). onset: rho, m, the distance of the nearest point
+    ahead where the turn starts; full turn at ``safety_radius`` r, m. settle_radius: e, m: no turn within e of the
+    goal, the full turn beyond 2 e. Returns the turned velocities (n, 2), m/s; their lengths are unchanged.
     """
     u = np.asarray(u, dtype=float)
     points = np.asarray(points, dtype=float)
     if len(points) < 2:
         return u.copy()
-    gaps = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2)
-    np.fill_diagonal(gaps, np.inf)
-    nearest = gaps.min(axis=1)
-    phi = max_angle * np.clip((onset - nearest) / (onset - safety_radius), 0.0, 1.0)
+    offsets = points[None, :, :] - points[:, None, :]  # offsets[i, j] = p_j - p_i
+    gaps = np.linalg.norm(offsets, axis=2)
+    ahead = np.einsum("ijk,ik->ij", offsets, u) > 0
+    nearest = np.where(ahead, gaps, np.inf).min(axis=1)
+    on_the_way = np.clip((np.asarray(goal_distance, dtype=float) - settle_radius) / settle_radius, 0.0, 1.0)
+    phi = max_angle * np.clip((onset - nearest) / (onset - safety_radius), 0.0, 1.0) * on_the_way
     c, s = np.cos(phi), np.sin(phi)
     return np.stack([c * u[:, 0] + s * u[:, 1], -s * u[:, 0] + c * u[:, 1]], axis=1)

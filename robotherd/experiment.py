@@ -34,14 +34,8 @@ def _counts(text: str) -> list[int]:
     return values
 
 
-def build_parser() -> cli.ArgumentParser:
-    parser = cli.ArgumentParser(
-        prog=PROG,
-        description="Herd 10 simulated differential-drive robots over the 2x2 grid of the arena with a trained "
-                    "leader policy: MuJoCo physics, OSQP barrier certificates, counts read from the robots' poses. "
-                    "Prints one line per iteration and a Robotarium-style check of the run, and writes a video.",
-        epilog="Exit status: 0 target reached, 1 not reached, 2 bad input, 3 video rendering unavailable, "
-               "130 interrupted.")
+def experiment_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options that define one experiment (policy, seed, task, stop rule) to ``parser``."""
     parser.add_argument("--policy", required=True,
                         help="a shipped policy name (sarsa, qlearning, ...) or the path of a policy .npz file")
     parser.add_argument("--seed", type=cli.non_negative_int, default=0,
@@ -55,6 +49,17 @@ def build_parser() -> cli.ArgumentParser:
                         help="robots per cell at the start, cells 0 1 / 2 3 row-major from the top left")
     parser.add_argument("--mu", type=cli.positive_float, default=None,
                         help="stop when the MSE to the target is below MU instead of at the exact target counts")
+
+
+def build_parser() -> cli.ArgumentParser:
+    parser = cli.ArgumentParser(
+        prog=PROG,
+        description="Herd 10 simulated differential-drive robots over the 2x2 grid of the arena with a trained "
+                    "leader policy: MuJoCo physics, OSQP barrier certificates, counts read from the robots' poses. "
+                    "Prints one line per iteration and a Robotarium-style check of the run, and writes a video.",
+        epilog="Exit status: 0 target reached, 1 not reached, 2 bad input, 3 video rendering unavailable, "
+               "130 interrupted.")
+    experiment_arguments(parser)
     video = parser.add_mutually_exclusive_group()
     video.add_argument("--video", type=Path, default=None, help="video file to write (default renders/POLICY.mp4)")
     video.add_argument("--no-video", action="store_true", help="run without rendering a video")
@@ -81,8 +86,9 @@ class _Filming:
         self.bar.update(self.recorder.frames - self.bar.n)
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+def check_experiment(args: argparse.Namespace):
+    """``(policy, initial counts)`` of the parsed experiment options, checked (bad values: ValueError) without
+    importing MuJoCo (the video's GL backend must be chosen first)."""
     policy = load_policy(args.policy)
     graph = policy.task.graph
     if graph.shape != (2, 2):
@@ -92,6 +98,23 @@ def main(argv=None) -> int:
         raise ValueError(f"--initial {','.join(map(str, args.initial))}: give 4 robot counts >= 0 summing to "
                          f"1..10, e.g. 4,1,1,4")
     graph.rates(args.beta)  # a bad beta is reported before anything starts
+    return policy, initial
+
+
+def build_supervisor(args: argparse.Namespace, checked=None):
+    """The :class:`robotherd.supervisor.Supervisor` of the parsed experiment options (``checked``: what
+    :func:`check_experiment` returned for them, else it is called)."""
+    from robotherd.supervisor import Supervisor, SupervisorConfig
+
+    policy, initial = checked if checked is not None else check_experiment(args)
+    config = SupervisorConfig(beta=args.beta, epsilon=args.epsilon, max_iterations=args.max_iterations,
+                              seed=args.seed, mu=args.mu)
+    return Supervisor(policy, initial, config)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    checked = check_experiment(args)
     video = None
     if not args.no_video:
         from robotherd import render
@@ -106,12 +129,8 @@ def main(argv=None) -> int:
             print(f"{PROG}: error: {error}", file=sys.stderr)
             return 3
 
-    from robotherd.supervisor import Supervisor, SupervisorConfig
-
-    config = SupervisorConfig(beta=args.beta, epsilon=args.epsilon, max_iterations=args.max_iterations,
-                              seed=args.seed, mu=args.mu)
-    supervisor = Supervisor(policy, initial, config)
-    task = supervisor.task
+    supervisor = build_supervisor(args, checked)
+    task, policy, initial = supervisor.task, supervisor.policy, checked[1]
     print(f"policy {policy!r}; {task.n_agents} robots from {initial.tolist()} to "
           f"{(task.target_counts.tolist() if task.target_counts is not None else f'MSE < {task.mu}')}, "
           f"beta {args.beta}, seed {args.seed}")
@@ -150,6 +169,7 @@ def main(argv=None) -> int:
         "saturations": result.total("saturations"),
         "qp_failures": result.total("qp_failures"),
         "not_arrived": result.not_arrived,
+        "min_distance": result.min_distance,
         "count_mismatches": result.mismatches,
         "sim_time": result.sim_time,
         "wall_time": round(wall, 3),
@@ -160,9 +180,11 @@ def main(argv=None) -> int:
     print(f"{'target reached' if result.reached else 'target NOT reached'} after {result.iterations} iterations: "
           f"counts {result.final_counts}; simulated {result.sim_time:.1f} s in {wall:.1f} s wall "
           f"({result.sim_time / max(wall, 1e-9):.0f}x real time)")
+    closest = "-" if result.min_distance is None else f"{result.min_distance:.3f} m"
     print(f"check: {summary['collisions']} collisions, {summary['boundary_violations']} boundary violations, "
           f"{summary['saturations']} actuator saturations, {summary['qp_failures']} QP fallbacks, "
-          f"{summary['not_arrived']} robots not arrived, {summary['count_mismatches']} count mismatches")
+          f"{summary['not_arrived']} robots not arrived, {summary['count_mismatches']} count mismatches; closest "
+          f"centres {closest}")
     if video is not None:
         print(f"video: {video}")
     if args.json:

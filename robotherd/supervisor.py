@@ -8,8 +8,8 @@ One iteration ``k`` (design.md, "One herding iteration on the testbed"):
 3. a move glides the projected leader (blue) to the neighbouring cell's centre in ``leader_move_time`` simulated
    seconds; a move off the grid leaves it in place. On Stay the leader turns red, and each robot in its cell is
    sent, independently, to each neighbour cell ``u`` with probability ``beta`` (else it stays), which is the
-   multinomial repulsion of the count model robot by robot; a robot sent away gets the free goal slot of its new
-   cell nearest to it;
+   multinomial repulsion of the count model robot by robot; the robots sent to one cell share its free goal slots
+   by an optimal assignment (least sum of squared distances, so their paths do not cross);
 4. the robots drive to their goal slots (``Testbed.drive_to``: position controller, OSQP barrier certificate,
    wheel saturation) until all have arrived and stopped, or ``drive_timeout`` passes.
 
@@ -29,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from robotherd.barriers import ARENA
 from robotherd.graph import Graph, grid
@@ -121,6 +122,8 @@ class IterationRecord:
     boundary_violations: int = 0
     saturations: int = 0
     qp_failures: int = 0
+    min_distance: float | None = None
+    """Closest distance between two robot centres during the iteration's drive, m (None: no drive, a move)."""
 
     @property
     def consistent(self) -> bool:
@@ -132,7 +135,7 @@ class IterationRecord:
                 "counts": self.counts, "assigned": self.assigned, "sim_time": self.sim_time, "poses": self.poses,
                 "not_arrived": self.not_arrived, "collisions": self.collisions,
                 "boundary_violations": self.boundary_violations, "saturations": self.saturations,
-                "qp_failures": self.qp_failures}
+                "qp_failures": self.qp_failures, "min_distance": self.min_distance}
 
 
 @dataclass
@@ -154,6 +157,12 @@ class RunResult:
     def not_arrived(self) -> int:
         """Robot-iterations in which a robot did not reach its goal slot."""
         return sum(len(r.not_arrived) for r in self.history)
+
+    @property
+    def min_distance(self) -> float | None:
+        """Closest distance between two robot centres over every drive of the run, m (None: no drive)."""
+        seen = [r.min_distance for r in self.history if r.min_distance is not None]
+        return min(seen) if seen else None
 
     @property
     def mismatches(self) -> int:
@@ -233,22 +242,32 @@ class Supervisor:
                 on_period(self.testbed, self.status)
 
     def _repel(self) -> None:
-        """Send each robot in the leader's cell to a neighbour cell with probability beta each, to a free slot."""
+        """Send each robot in the leader's cell to a neighbour cell with probability beta each, to a free slot.
+
+        The cells are drawn first, robot by robot; then the robots bound for each cell ``u`` get ``u``'s free slots
+        by an optimal assignment (scipy's ``linear_sum_assignment``) minimising the sum of squared distances from
+        the robots' centres to their slots. With that cost no two straight paths cross (swapping the ends of two
+        crossing segments would shorten the sum), so robots headed for one cell do not meet head-on where they need
+        not; the greedy "nearest free slot" rule could hand one robot the slot behind another.
+        """
         v = self.leader
         rates = self.task.rates
         neighbours = [int(u) for u in rates.neighbours[v] if u >= 0]
         probabilities = [float(b) for b in rates.beta[v][: len(neighbours)]]
         choices = neighbours + [v]
         probabilities.append(1.0 - sum(probabilities))
-        poses = self.testbed.poses()
-        for robot in np.flatnonzero(self.cell == v):
-            u = choices[self.rng.choice(len(choices), p=probabilities)]
-            if u == v:
+        movers = np.flatnonzero(self.cell == v)
+        destinations = np.array([choices[self.rng.choice(len(choices), p=probabilities)] for _ in movers],
+                                dtype=np.int64)
+        centres = self.testbed.poses()[:, :2]
+        for u in neighbours:
+            robots = movers[destinations == u]
+            if robots.size == 0:
                 continue
-            taken = set(self.slot[self.cell == u].tolist())
-            free = [s for s in range(len(self.slots[u])) if s not in taken]
-            distance = np.linalg.norm(self.slots[u][free] - poses[robot, :2], axis=1)
-            self.cell[robot], self.slot[robot] = u, free[int(np.argmin(distance))]
+            free = np.setdiff1d(np.arange(len(self.slots[u])), self.slot[self.cell == u])
+            cost = ((centres[robots, None, :] - self.slots[u][None, free, :]) ** 2).sum(axis=2)
+            rows, columns = linear_sum_assignment(cost)
+            self.cell[robots[rows]], self.slot[robots[rows]] = u, free[columns]
 
     def run(self, on_period: Callable[[Testbed, Status], None] | None = None,
             on_iteration: Callable[[IterationRecord], None] | None = None) -> RunResult:
@@ -294,6 +313,7 @@ class Supervisor:
                 boundary_violations=0 if report is None else report.boundary_violations,
                 saturations=0 if report is None else report.saturations,
                 qp_failures=0 if report is None else report.qp_failures,
+                min_distance=None if report is None or self.task.n_agents < 2 else round(report.min_distance, 6),
             )
             history.append(record)
             if on_iteration is not None:

@@ -11,7 +11,7 @@ the simulation (the free joint of each chassis), commands are held for one perio
 ``drive_to(goals, timeout)`` closes the loop every period::
 
     u = position_controller(c, g)          single-integrator velocity of the projected point, m/s
-    u = right_hand_rule(u, p)              symmetric deadlocks: pass on the right (robotherd.control)
+    u = right_hand_rule(u, p, |g - c|)     deadlock breaker: a blocked robot passes on the right (robotherd.control)
     w = BarrierCertificate.filter(pose, u) safe wheel speeds within +-12.5 rad/s (robotherd.barriers)
     w = saturate_wheels(w)                 ratio-keeping saturation (a safety net: the QP bounds the wheels)
 
@@ -130,7 +130,9 @@ class DriveConfig:
     bias_angle: float = np.deg2rad(40.0)
     """rad: largest clockwise turn of the right-hand rule."""
     bias_onset: float = 0.45
-    """m: nearest-neighbour distance where the right-hand rule starts to turn."""
+    """m: distance of the nearest robot ahead where the right-hand rule starts to turn."""
+    settle_radius: float = 0.05
+    """m: the right-hand rule is off within this distance of the goal and full beyond twice it."""
 
 
 @dataclass
@@ -322,8 +324,8 @@ class Testbed:
         """Wheel speeds (n, 2) rad/s toward ``goals`` (n, 2) from ``poses`` (n, 3), and the saturated mask (n,)."""
         c = self.drive_config
         u = position_controller(poses[:, :2], goals, c.gain, c.speed_limit)
-        u = right_hand_rule(u, projected_points(poses), c.bias_angle, c.bias_onset,
-                            self.barrier.config.safety_radius)
+        u = right_hand_rule(u, projected_points(poses), np.linalg.norm(goals - poses[:, :2], axis=1),
+                            c.bias_angle, c.bias_onset, self.barrier.config.safety_radius, c.settle_radius)
         wheels = self.barrier.filter(poses, u)
         return saturate_wheels(wheels, self.barrier.config.wheel_limit)
 

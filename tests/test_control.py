@@ -44,10 +44,25 @@ def test_projected_points_are_ahead_of_the_axle():
     np.testing.assert_allclose(projected_points(poses), [[1.0, 2.0 + PROJECTION_DISTANCE]], atol=1e-12)
 
 
-def test_right_hand_rule_turns_clockwise_only_near_others():
-    u = np.array([[0.1, 0.0], [-0.1, 0.0], [0.0, 0.1]])
-    points = np.array([[0.0, 0.0], [0.2, 0.0], [5.0, 5.0]])
-    turned = right_hand_rule(u, points, max_angle=np.deg2rad(30), onset=0.45, safety_radius=0.17)
+def test_right_hand_rule_turns_clockwise_only_when_blocked_on_the_way():
+    u = np.array([[0.1, 0.0], [-0.1, 0.0], [0.0, 0.1], [0.0, 0.1]])
+    points = np.array([[0.0, 0.0], [0.2, 0.0], [5.0, 5.0], [0.1, 0.3]])  # robot 3 moves away from everyone
+    far = np.full(4, 1.0)
+    turned = right_hand_rule(u, points, far, max_angle=np.deg2rad(30), onset=0.45, safety_radius=0.17)
     np.testing.assert_allclose(np.linalg.norm(turned, axis=1), np.linalg.norm(u, axis=1))
     assert turned[0, 1] < 0 < turned[1, 1]  # head-on pair: each veers to its own right
     np.testing.assert_allclose(turned[2], u[2])  # alone: unchanged
+    np.testing.assert_allclose(turned[3], u[3])  # neighbours behind it only: unchanged
+
+
+def test_right_hand_rule_is_off_near_the_goal():
+    """Close to its goal a robot is not turned (a turned field makes a unicycle orbit its goal)."""
+    u = np.array([[0.1, 0.0], [-0.1, 0.0]])
+    points = np.array([[0.0, 0.0], [0.2, 0.0]])
+    near = right_hand_rule(u, points, np.array([0.04, 0.04]), settle_radius=0.05)
+    np.testing.assert_allclose(near, u)
+    half = right_hand_rule(u, points, np.array([0.075, 1.0]), max_angle=np.deg2rad(40), settle_radius=0.05)
+    angle = np.arctan2(-half[:, 1], half[:, 0] * np.array([1, -1]))
+    assert abs(angle[0]) == pytest.approx(abs(angle[1]) / 2, rel=1e-9)
+
+

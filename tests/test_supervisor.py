@@ -60,3 +60,11 @@ def test_epsilon_marks_random_actions():
 def test_bad_settings(initial, config, message):
     with pytest.raises(ValueError, match=message):
         Supervisor(load_policy("sarsa"), initial, config)
+
+
+def test_sarsa_seed_27_every_robot_arrives():
+    """The run whose robots once orbited their goal slots near the split lines for whole drive timeouts."""
+    result = Supervisor(load_policy("sarsa"), [4, 1, 1, 4], SupervisorConfig(seed=27)).run()
+    assert result.reached and result.not_arrived == 0
+    drives = [r.min_distance for r in result.history if r.action == "Stay"]
+    assert all(d is not None for d in drives) and result.min_distance == min(drives) > 0.12
