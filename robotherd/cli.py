@@ -1,49 +1,204 @@
-"""Shared pieces of the command-line programs: one-line errors with exit code 2, value parsers, progress bars.
+"""Shared pieces of the command-line programs: errors, exit statuses, interrupts, value parsers, progress bars.
 
-Every program builds its parser with :class:`ArgumentParser` and runs its ``main`` through :func:`run`, so a bad
-option value or a ``ValueError`` from the library ends as one line ``prog: error: message`` on stderr and exit
-status 2, never a traceback.
+Every program builds its parser with :class:`ArgumentParser` and runs its ``main`` through :func:`run`. Exit
+statuses, the same for every program (a program may add its own between 1 and 63, e.g. "target not reached"):
+
+====  ====================================================================================================
+0     done
+2     bad input: one line ``prog: error: message`` (a bad option value, a ``ValueError`` from the library, an
+      output path that cannot be written, a problem over a resource limit), checked before the work
+70    internal error: a bug, with its traceback
+74    an output could not be written after the work; the line says where the work was kept
+130   interrupted by SIGINT (Ctrl-C), 143 by SIGTERM: one line, no traceback, no partial file left
+====  ====================================================================================================
+
+Interrupts are caught from the very start: importing the package as a program (``python -m robotherd.NAME``)
+installs :func:`catch_interrupts` before anything heavy is imported. Until :func:`run` starts ``main`` nothing has
+been written, so a signal ends the process at once with the one line; inside ``main`` it raises
+:class:`Interrupted` (a ``KeyboardInterrupt``), so ``finally`` blocks and :mod:`robotherd.files` clean up, and
+:func:`run` reports it even where a library turned it into another exception (MuJoCo's ``import`` turns it into
+``ImportError``). A second signal while cleaning up ends the process at once, partial files removed.
+Work that must stop at a clean point (a training episode) takes the signals with :func:`deferred_interrupts`.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
-from collections.abc import Callable, Sequence
+import traceback
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
-from tqdm import tqdm
+from robotherd import files
 
-__all__ = ["ArgumentParser", "fraction_list", "grid_shape", "non_negative_int", "positive_float", "positive_int", "probability",
-           "progress", "run"]
+__all__ = ["EXIT_BUG", "EXIT_WRITE_FAILED", "ArgumentParser", "HelpFormatter", "Interrupted", "catch_interrupts",
+           "deferred_interrupts", "fraction_list", "grid_shape", "interrupt_status", "non_negative_int",
+           "positive_float", "positive_int", "probability", "progress", "run"]
+
+EXIT_BUG = 70
+EXIT_WRITE_FAILED = 74
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived; ``signum`` says which."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+_received: int | None = None  # the first interrupting signal of this process
+_armed = False  # raise Interrupted on a signal (while run() is inside main)
+_prog = "robotherd"
+
+
+def interrupt_status(signum: int) -> int:
+    """The exit status of a process ended by ``signum``: 128 + its number (130 SIGINT, 143 SIGTERM)."""
+    return 128 + signum
+
+
+def _leave(signum: int, when: str) -> None:
+    """Remove the partial files, write the one line and end the process now (no cleanup left to wait for)."""
+    files.remove_partials()
+    os.write(2, f"{_prog}: interrupted by {signal.Signals(signum).name}{when}\n".encode())
+    os._exit(interrupt_status(signum))
+
+
+def _at_start_up(signum, frame) -> None:
+    _leave(signum, " during start-up")
+
+
+def _at_exit(signum, frame) -> None:
+    _leave(signum, "")
+
+
+def _raise(signum, frame) -> None:
+    global _received
+    if _received is not None:
+        _leave(_received, " (twice: left without cleaning up)")
+    _received = signum
+    if _armed:
+        raise Interrupted(signum)
+
+
+def _take(handler) -> dict:
+    """Install ``handler`` for SIGINT and SIGTERM, except where the signal is ignored (``nohup``, a background job
+    of a shell: the convention is to keep ignoring it); returns the handlers replaced."""
+    return {sig: signal.signal(sig, handler) for sig in SIGNALS if signal.getsignal(sig) is not signal.SIG_IGN}
+
+
+def catch_interrupts(prog: str) -> None:
+    """From now on SIGINT and SIGTERM end this process with one line and status 128 + signal (start-up mode)."""
+    global _prog
+    _prog = prog
+    _take(_at_start_up)
+
+
+@contextmanager
+def deferred_interrupts() -> Iterator[Callable[[], int | None]]:
+    """``with deferred_interrupts() as received:`` SIGINT/SIGTERM are only recorded; ``received()`` gives the
+    signal (or None), for work that stops at its next clean point. A second signal ends the process at once."""
+    def record(signum, frame):
+        global _received
+        if _received is not None:
+            _leave(_received, " (twice: left without cleaning up)")
+        _received = signum
+
+    old = _take(record)
+    try:
+        yield lambda: _received
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def _first_line(error: BaseException) -> str:
+    return str(error).splitlines()[0] if str(error) else type(error).__name__
+
+
+def run(main: Callable[[Sequence[str] | None], int | None], prog: str, argv: Sequence[str] | None = None) -> int:
+    """Call ``main(argv)`` and turn how it ended into an exit status (module docstring) with one line on stderr.
+
+    A ``main`` that reports an interruption itself returns ``interrupt_status(signal)``; otherwise this line is
+    ``prog: interrupted by SIGINT``.
+    """
+    global _prog, _received, _armed
+    _prog, _received = prog, None
+    old = _take(_raise)
+    status, message = 0, None
+    try:
+        _armed = True
+        status = int(main(argv) or 0)
+    except BaseException as error:  # noqa: BLE001 - every way out gets its status and one line
+        _armed = False
+        if _received is None:
+            status, message = _status_of(error, prog)
+    finally:
+        _armed = False  # from here a signal is only recorded
+        for sig, handler in old.items():  # a program's own handlers stay to the end: it is past its work now
+            signal.signal(sig, _at_exit if handler is _at_start_up else handler)
+    if _received is not None:  # whatever main or a library made of it, it was an interruption
+        files.remove_partials()
+        if status != interrupt_status(_received):
+            message = f"{prog}: interrupted by {signal.Signals(_received).name}"
+        status = interrupt_status(_received)
+    if message is not None:
+        print(message, file=sys.stderr)
+    return status
+
+
+def _status_of(error: BaseException, prog: str) -> tuple[int, str | None]:
+    if isinstance(error, SystemExit):
+        code = error.code
+        if code is None or isinstance(code, int):
+            return int(code or 0), None
+        return 1, str(code)
+    if isinstance(error, files.WriteFailed):
+        return EXIT_WRITE_FAILED, f"{prog}: error: {_first_line(error)}"
+    if isinstance(error, ValueError):
+        return 2, f"{prog}: error: {_first_line(error)}"
+    if isinstance(error, OSError):
+        return EXIT_WRITE_FAILED, f"{prog}: error: {_first_line(error)}"
+    if isinstance(error, KeyboardInterrupt):  # a SIGINT that came in before run() took the handlers
+        return interrupt_status(signal.SIGINT), f"{prog}: interrupted by SIGINT"
+    traceback.print_exception(error)
+    return EXIT_BUG, f"{prog}: internal error (a bug; the traceback is above), exit status {EXIT_BUG}"
+
+
+def progress(total: int | None = None, unit: str = "it", desc: str | None = None, disable: bool = False,
+             initial: int = 0):
+    """A progress bar on stderr (tqdm): redrawn twice a second on a terminal, every 5 s into a log file."""
+    from tqdm import tqdm
+
+    live = sys.stderr.isatty()
+    return tqdm(total=total, unit=f" {unit}", desc=desc, disable=disable, initial=initial, file=sys.stderr,
+                mininterval=0.5 if live else 5.0, dynamic_ncols=live, leave=True)
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Adds ``(default: X)`` to an option's help only where it says something: not for required options, flags,
+    options without a default, or help that already names its default."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.required or action.default is None or action.default is False or "default" in text:
+            return text
+        return super()._get_help_string(action)
 
 
 class ArgumentParser(argparse.ArgumentParser):
-    """An ``argparse.ArgumentParser`` whose errors are one line and exit status 2 (no usage dump)."""
+    """An ``argparse.ArgumentParser`` whose errors are one line and exit status 2 (no usage dump), with
+    :class:`HelpFormatter`."""
 
     def __init__(self, *args, **kwargs):
-        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        kwargs.setdefault("formatter_class", HelpFormatter)
         super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # noqa: D401 - argparse's hook
         self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def run(main: Callable[[Sequence[str] | None], int | None], prog: str, argv: Sequence[str] | None = None) -> int:
-    """Call ``main(argv)``; a ``ValueError`` becomes ``prog: error: message`` on stderr and exit status 2."""
-    try:
-        return int(main(argv) or 0)
-    except ValueError as error:
-        message = str(error).splitlines()[0] if str(error) else type(error).__name__
-        print(f"{prog}: error: {message}", file=sys.stderr)
-        return 2
-
-
-def progress(total: int | None = None, unit: str = "it", desc: str | None = None, disable: bool = False,
-             initial: int = 0) -> tqdm:
-    """A progress bar on stderr (tqdm): redrawn twice a second on a terminal, every 5 s into a log file."""
-    live = sys.stderr.isatty()
-    return tqdm(total=total, unit=f" {unit}", desc=desc, disable=disable, initial=initial, file=sys.stderr,
-                mininterval=0.5 if live else 5.0, dynamic_ncols=live, leave=True)
 
 
 def _number(text: str, kind, what: str):

@@ -2,8 +2,10 @@
 
     python -m robotherd.experiment --policy sarsa
 
-Exit status: 0 the target was reached, 1 it was not (within the iteration cap), 2 bad input, 3 the video could
-not be rendered (no OpenGL backend starts), 130 interrupted (the partial video is removed).
+Exit status: 0 the target was reached, 1 it was not (within the iteration cap), 2 bad input (the video's path and
+length included, checked before the run), 3 the video could not be rendered (no OpenGL backend starts), 130 or 143
+interrupted by SIGINT or SIGTERM (the partial video is removed), 74 and 70 as every command
+(:mod:`robotherd.cli`).
 """
 
 from __future__ import annotations
@@ -17,13 +19,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from robotherd import cli
+from robotherd import cli, files
 from robotherd.policy import load_policy
 
 __all__ = ["main"]
 
 PROG = "python -m robotherd.experiment"
 RENDERS = Path("renders")
+MAX_VIDEO_SECONDS = 4 * 3600.0
+"""Longest video a run may be able to write (s): ``--speed`` and ``--max-iterations`` are refused beyond it."""
 
 
 def _counts(text: str) -> list[int]:
@@ -58,13 +62,15 @@ def build_parser() -> cli.ArgumentParser:
                     "leader policy: MuJoCo physics, OSQP barrier certificates, counts read from the robots' poses. "
                     "Prints one line per iteration and a Robotarium-style check of the run, and writes a video.",
         epilog="Exit status: 0 target reached, 1 not reached, 2 bad input, 3 video rendering unavailable, "
-               "130 interrupted.")
+               "130/143 interrupted by SIGINT/SIGTERM (no partial video is left), 74 the video could not be "
+               "written, 70 internal error.")
     experiment_arguments(parser)
     video = parser.add_mutually_exclusive_group()
-    video.add_argument("--video", type=Path, default=None, help="video file to write (default renders/POLICY.mp4)")
+    video.add_argument("--video", type=Path, default=None, help=f"video file to write, .mp4 (default renders/POLICY.mp4); {files.FOLDERS_CREATED}")
     video.add_argument("--no-video", action="store_true", help="run without rendering a video")
     parser.add_argument("--speed", type=cli.positive_float, default=4.0,
-                        help="playback speed-up of the video: simulated seconds per video second")
+                        help="playback speed-up of the video: simulated seconds per video second (the longest "
+                             f"possible video, at --max-iterations, must fit {MAX_VIDEO_SECONDS / 3600:g} h)")
     parser.add_argument("--size", default="1280x720", help="video size WIDTHxHEIGHT in pixels")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the results last")
     return parser
@@ -112,6 +118,22 @@ def build_supervisor(args: argparse.Namespace, checked=None):
     return Supervisor(policy, initial, config)
 
 
+def _check_video_length(args) -> None:
+    """Refuse a ``--speed`` at which the longest possible run (every iteration a Stay whose drive times out) makes
+    a video over :data:`MAX_VIDEO_SECONDS`."""
+    from robotherd.supervisor import SupervisorConfig  # imports MuJoCo: after the GL backend is chosen
+
+    defaults = SupervisorConfig()
+    iteration = max(defaults.stay_hold_time + defaults.drive_timeout, defaults.leader_move_time)  # simulated s
+    longest = args.max_iterations * iteration / args.speed
+    if longest > MAX_VIDEO_SECONDS:
+        raise ValueError(f"--speed {args.speed:g}: the video could run to {longest:.3g} s ({args.max_iterations} "
+                         f"iterations of up to {iteration:g} simulated s each), over the limit of "
+                         f"{MAX_VIDEO_SECONDS:g} s; raise --speed to at least "
+                         f"{args.max_iterations * iteration / MAX_VIDEO_SECONDS:.3g}, lower --max-iterations "
+                         f"or use --no-video")
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     checked = check_experiment(args)
@@ -120,15 +142,16 @@ def main(argv=None) -> int:
         from robotherd import render
 
         video = args.video or RENDERS / f"{_policy_label(args.policy)}.mp4"
-        if video.suffix.lower() != ".mp4":
-            raise ValueError(f"--video {str(video)!r} must be an .mp4 file")
         size = render.parse_size(args.size)
+        files.check_output(video, "--video", (".mp4",))
         try:
             render.choose_gl_backend()
         except render.RenderError as error:
             print(f"{PROG}: error: {error}", file=sys.stderr)
             return 3
 
+    if video is not None:
+        _check_video_length(args)
     supervisor = build_supervisor(args, checked)
     task, policy, initial = supervisor.task, supervisor.policy, checked[1]
     print(f"policy {policy!r}; {task.n_agents} robots from {initial.tolist()} to "
@@ -150,14 +173,13 @@ def main(argv=None) -> int:
     try:
         result = supervisor.run(on_period=filming, on_iteration=report)
         if recorder is not None:
-            recorder.close()
             filming.bar.close()
-    except KeyboardInterrupt:
+            recorder.close()
+    except BaseException:  # an interrupt included: no partial video is left
         if recorder is not None:
             filming.bar.close()
             recorder.abort()
-        print(f"{PROG}: interrupted; no video written", file=sys.stderr)
-        return 130
+        raise
     wall = time.perf_counter() - start
     summary = {
         "reached": result.reached,

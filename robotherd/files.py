@@ -1,9 +1,19 @@
-"""Files written atomically: a reader sees the old file or the whole new one, never a part.
+"""Output files: checked before the work, written atomically, never left half-written, kept when a write fails.
 
-Data go to a hidden temporary file in the destination's folder (same file system), are flushed to disk, get
-the permissions of an ordinary new file (``0666`` less the umask; ``mkstemp`` makes them private) and are then
-renamed over the destination with ``os.replace``. On any error, an interrupt included, the temporary file is
-removed and the destination is left as it was.
+* :func:`check_output` / :func:`check_folder` test an output path before any work: not a directory, the right
+  suffix, a folder that exists (missing folders are created, see :data:`FOLDERS_CREATED`) and takes a new file
+  (a real file is created and removed, so read-only mounts and full quotas are caught too). A bad path raises
+  ``ValueError`` naming it, which the command line turns into one line and exit status 2.
+* Data go to a hidden *partial* file ``.NAME.PID.XXXXXXXX.partial[SUFFIX]`` in the destination's folder (same file
+  system), are flushed to disk, get the permissions of an ordinary new file (``0666`` less the umask; ``mkstemp``
+  makes them private) and are then renamed over the destination with ``os.replace``: a reader sees the old file or
+  the whole new one. On any error, an interrupt included, the partial file is removed and the destination is left
+  as it was. Every live partial file is listed, so a signal handler can remove them all at once
+  (:func:`remove_partials`). The ones a ``SIGKILL`` leaves behind carry the dead process's id: the next write to
+  the same target removes them (:func:`remove_stale`); they never have the target's name, so they are never
+  mistaken for results.
+* :func:`write_kept` writes, and when that fails after the work (disk full, permissions changed) writes the same
+  data under :func:`kept_path` in the system's temporary folder and raises :class:`WriteFailed` saying where.
 
 The files shipped inside the package (the MJCF models, the trained policies) are found with
 :func:`package_data`, through ``importlib.resources``, so an installed wheel finds them wherever it lives.
@@ -15,28 +25,147 @@ import atexit
 import functools
 import importlib.resources
 import os
+import re
 import tempfile
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_file", "atomic_write", "package_data", "temporary_beside"]
+__all__ = ["FOLDERS_CREATED", "WriteFailed", "atomic_file", "atomic_write", "check_folder", "check_output",
+           "commit", "discard", "kept_path", "package_data", "remove_partials", "remove_stale", "temporary_beside", "write_kept"]
+
+FOLDERS_CREATED = "missing folders are created"
+"""The words the commands' ``--help`` uses for what :func:`check_folder` does with a missing folder."""
 
 _PACKAGE_DATA = ExitStack()
 atexit.register(_PACKAGE_DATA.close)
+_LIVE: set[Path] = set()  # partial files of this process not yet renamed or removed
+_LEGACY_AGE = 3600.0  # s; partial files of older versions (no process id in the name) older than this are stale
 
 
-def temporary_beside(path: str | Path, suffix: str = ".tmp") -> Path:
-    """A new empty file ``.NAME.XXXX<suffix>`` in ``path``'s folder (created if missing), ordinary permissions."""
+class WriteFailed(OSError):
+    """Writing an output failed after the work; the message says where the work was kept (if anywhere)."""
+
+
+def _nearest_existing(path: Path) -> Path:
+    path = path.absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def check_folder(folder: str | Path, option: str) -> Path:
+    """Make sure ``folder`` takes new files: create it (and its parents) if missing, then create and remove a file.
+
+    Raises:
+        ValueError: ``option`` and the folder, and why (a regular file in the way, no permission, read-only...).
+    """
+    folder = Path(folder)
+    existing = _nearest_existing(folder)
+    if not existing.is_dir():
+        inside = "" if existing == folder.absolute() else f", so {str(folder)!r} cannot be made"
+        raise ValueError(f"{option}: {str(existing)!r} is a file, not a folder{inside}")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        handle, probe = tempfile.mkstemp(prefix=".robotherd-probe.", dir=folder)
+        os.close(handle)
+        os.unlink(probe)
+    except OSError as error:
+        raise ValueError(f"{option}: cannot write in folder {str(folder)!r} ({error.strerror or error})") from None
+    return folder
+
+
+def check_output(path: str | Path, option: str, suffixes: Iterable[str] = ()) -> Path:
+    """Check an output file's path before the work: suffix (any of ``suffixes``, case-insensitive; none: any),
+    not a directory, and its folder with :func:`check_folder`. Returns it as a ``Path``."""
+    path = Path(path)
+    suffixes = tuple(suffixes)
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise ValueError(f"{option} {str(path)!r} must be a {' or '.join(suffixes)} file")
+    if path.is_dir():
+        raise ValueError(f"{option} {str(path)!r} is a directory; give a file name in it, e.g. "
+                         f"{str(path / ('name' + (suffixes[0] if suffixes else '')))!r}")
+    check_folder(path.parent, f"{option} {str(path)!r}")
+    return path
+
+
+def _process_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's, alive
+        return True
+    return True
+
+
+def remove_stale(path: str | Path) -> list[Path]:
+    """Remove the partial files of ``path`` whose writer is dead (a ``SIGKILL``, a power cut); returns them."""
+    path = Path(path)
+    ours = re.compile(re.escape(f".{path.name}.") + r"(\d+)\.[^.]+\.partial")
+    legacy = re.compile(re.escape(f".{path.name}.") + r"[^.]{8}\.(tmp|partial\.\w+)$")
+    removed = []
+    try:
+        entries = list(path.parent.iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        match = ours.match(entry.name)
+        try:
+            stale = (match is not None and not _process_alive(int(match.group(1)))) or (
+                match is None and legacy.match(entry.name) is not None
+                and time.time() - entry.stat().st_mtime > _LEGACY_AGE)
+            if stale:
+                entry.unlink()
+                removed.append(entry)
+        except OSError:  # gone meanwhile, or not ours to remove
+            pass
+    return removed
+
+
+def temporary_beside(path: str | Path, suffix: str = "") -> Path:
+    """A new empty partial file ``.NAME.PID.XXXXXXXX.partial<suffix>`` in ``path``'s folder (created if missing),
+    with ordinary permissions, listed for :func:`remove_partials`; dead writers' partials of ``path`` go first.
+
+    Finish it with :func:`commit` or :func:`discard`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    remove_stale(path)
+    handle, temp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".partial" + suffix,
+                                    dir=path.parent)
+    temp = Path(temp)
+    _LIVE.add(temp)
     os.close(handle)
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(temp, 0o666 & ~umask)
-    return Path(temp)
+    return temp
+
+
+def commit(temp: Path, path: str | Path) -> Path:
+    """Rename the partial file ``temp`` over ``path``."""
+    os.replace(temp, path)
+    _LIVE.discard(temp)
+    return Path(path)
+
+
+def discard(temp: Path) -> None:
+    """Remove the partial file ``temp`` (if it is still there)."""
+    temp.unlink(missing_ok=True)
+    _LIVE.discard(temp)
+
+
+def remove_partials() -> None:
+    """Remove every partial file this process has open (for signal handlers; safe to call at any time)."""
+    for temp in list(_LIVE):
+        try:
+            discard(temp)
+        except OSError:
+            pass
 
 
 @contextmanager
@@ -48,9 +177,9 @@ def atomic_file(path: str | Path) -> Iterator[BinaryIO]:
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
-        os.replace(temp, path)
+        commit(temp, path)
     except BaseException:
-        temp.unlink(missing_ok=True)
+        discard(temp)
         raise
 
 
@@ -58,6 +187,30 @@ def atomic_write(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     with atomic_file(path) as handle:
         handle.write(data)
+
+
+def kept_path(path: str | Path) -> Path:
+    """Where :func:`write_kept` keeps ``path``'s data when ``path`` cannot be written: the same absolute path under
+    ``TMPDIR/robotherd-kept/`` (so a folder of outputs keeps its layout)."""
+    path = Path(path).absolute()
+    return Path(tempfile.gettempdir()) / "robotherd-kept" / path.relative_to(path.anchor)
+
+
+def write_kept(path: str | Path, write: Callable[[Path], object], what: str = "the results") -> Path:
+    """``write(path)``; if it raises ``OSError``, ``write(kept_path(path))`` and raise :class:`WriteFailed`
+    naming ``path``, the error and where ``what`` was kept (or that it could not be kept either)."""
+    try:
+        write(Path(path))
+        return Path(path)
+    except OSError as error:
+        reason = error.strerror or str(error)
+        kept = kept_path(path)
+        try:
+            write(kept)
+        except OSError as second:
+            raise WriteFailed(f"cannot write {str(path)!r} ({reason}), nor keep {what} in {str(kept)!r} "
+                              f"({second.strerror or second})") from None
+        raise WriteFailed(f"cannot write {str(path)!r} ({reason}); {what} is kept in {str(kept)!r}") from None
 
 
 @functools.cache

@@ -62,7 +62,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.stats import binom
 
-from robotherd import cli
+from robotherd import cli, files
 from robotherd.graph import EdgeRates, Graph, grid
 from robotherd.policy import save_policy
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
@@ -71,11 +71,13 @@ __all__ = [
     "CompositionSpace",
     "OptimalSolution",
     "StayTransitions",
+    "check_solve_size",
     "leader_distances",
     "main",
     "policy_table",
     "save_solution",
     "solve",
+    "solve_bytes",
     "stay_transitions",
     "terminal_mask",
 ]
@@ -88,6 +90,8 @@ DEFAULT_THRESHOLD = 1e-15
 """Binomial terms below this probability are dropped from the Stay factors."""
 DEFAULT_MAX_SWEEPS = 1_000_000
 MAX_POLICY_BYTES = 500 * 10**6
+MAX_SOLVE_BYTES = 16 * 2**30
+"""Memory a solve may need (:func:`solve_bytes`); :func:`solve` refuses larger problems before allocating."""
 """Largest dense policy table :func:`policy_table` builds (bytes)."""
 _STEADY = 10
 
@@ -330,6 +334,33 @@ class OptimalSolution:
         return float(self.values[int(self.space.rank(counts)), self.task.check_leader(leader)])
 
 
+def solve_bytes(task: HerdingTask, threshold: float = DEFAULT_THRESHOLD) -> int:
+    """An estimate of the memory :func:`solve` needs for ``task`` (bytes), from the sizes alone.
+
+    With ``S = C(N+M-1, M-1)`` count states, M vertices and E directed edges between distinct vertices: the
+    compositions and their build (about 3 x ``S M`` int64), the binomial table ``(N+1)^2`` float64 with its mask,
+    the factors (per edge ``S`` rows of about ``w`` kept terms, 32 bytes each while they are built, ``w`` the
+    kept width of a binomial over ``N/M`` trials: 1 + 17 standard deviations at ``threshold`` 1e-15) and the
+    sweep's arrays (4 x ``S M`` and the ``S M^2`` minimum) as float64.
+    """
+    n, m = task.n_agents, task.n_vertices
+    s = math.comb(n + m - 1, m - 1)
+    edges = int((task.rates.neighbours >= 0).sum())
+    mean = n / m
+    width = min(mean + 1, 1 + 17 * math.sqrt(mean * 0.25) + 8) if threshold > 0 else mean + 1
+    return int(3 * s * m * 8 + 9 * (n + 1) ** 2 + edges * s * width * 32 + (4 * s * m + s * m * m) * 8)
+
+
+def check_solve_size(task: HerdingTask, threshold: float = DEFAULT_THRESHOLD) -> None:
+    """Raise ``ValueError`` with the figures if solving ``task`` needs more than :data:`MAX_SOLVE_BYTES`."""
+    need = solve_bytes(task, threshold)
+    if need > MAX_SOLVE_BYTES:
+        states = math.comb(task.n_agents + task.n_vertices - 1, task.n_vertices - 1)
+        raise ValueError(f"solving N={task.n_agents} on {task.n_vertices} vertices ({states:.3g} count states) "
+                         f"needs about {need / 2**30:.3g} GiB, over the limit of {MAX_SOLVE_BYTES / 2**30:g} GiB: "
+                         f"lower N")
+
+
 def solve(
     task: HerdingTask,
     tol: float = DEFAULT_TOL,
@@ -348,13 +379,15 @@ def solve(
         progress: called as ``progress(sweep, gap)`` after every sweep.
 
     Raises:
-        ValueError: a non-positive ``tol`` or ``max_sweeps``, or a threshold outside [0, 1).
+        ValueError: a non-positive ``tol`` or ``max_sweeps``, a threshold outside [0, 1), or a problem that needs
+            more than :data:`MAX_SOLVE_BYTES` (:func:`solve_bytes`), before allocating it.
         RuntimeError: ``tol`` not met within ``max_sweeps``.
     """
     if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol is {tol!r}; it must be a finite number > 0")
     if isinstance(max_sweeps, bool) or not isinstance(max_sweeps, (int, np.integer)) or max_sweeps < 1:
         raise ValueError(f"max_sweeps is {max_sweeps!r}; it must be an integer >= 1")
+    check_solve_size(task, threshold)
     start = time.perf_counter()
     graph = task.graph
     space = CompositionSpace.build(task.n_agents, graph.n_vertices)
@@ -449,7 +482,10 @@ def _parser() -> cli.ArgumentParser:
                     "of N over the vertices) and leader vertices, and print its expected iterations to the "
                     "terminal set from the initial counts: averaged over a uniformly random leader start and per "
                     "start vertex.",
-        epilog="The solve stops at a certified bound on the error (gap). Bad values exit with status 2.",
+        epilog="The solve stops at a certified bound on the error (gap). Bad values, and problems over "
+               f"{MAX_SOLVE_BYTES / 2**30:g} GiB of memory, exit with status 2 before the solve. If --out cannot "
+               "be written after the solve, the results are printed all the same, the policy is kept in the "
+               "temporary folder and the exit status is 74.",
     )
     p.add_argument("--agents", type=cli.positive_int, required=True, metavar="N", help="number of followers N")
     p.add_argument("--beta", type=cli.positive_float, required=True,
@@ -465,7 +501,8 @@ def _parser() -> cli.ArgumentParser:
     p.add_argument("--tol", type=cli.positive_float, default=DEFAULT_TOL,
                    help="stop when the certified error bound is at most TOL iterations")
     p.add_argument("--out", type=Path, metavar="PATH",
-                   help="also write the optimal policy as a policy file (D = N; refused over 500 MB)")
+                   help="also write the optimal policy as a policy file, .npz (D = N; refused over 500 MB), "
+                        f"checked before the solve; {files.FOLDERS_CREATED}")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object {expected_iterations, per_start, states, count_states, sweeps, gap, "
@@ -477,15 +514,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     task = HerdingTask(grid(*args.grid), args.beta, args.agents, tuple(args.initial), tuple(args.target),
                        mu=args.mu if args.mu is not None else 0.0025, exact=args.exact)
-    if args.out is not None:
-        _check_table_size(task)  # before the solve, not after it
+    check_solve_size(task)
+    if args.out is not None:  # before the solve, not after it
+        _check_table_size(task)
+        files.check_output(args.out, "--out", (".npz",))
     with cli.progress(unit="sweep", desc="value iteration", disable=args.quiet) as bar:
         def progress(sweep: int, gap: float) -> None:
             bar.set_postfix_str(f"gap {gap:.3g}", refresh=False)
             bar.update(sweep - bar.n)
 
         solution = solve(task, tol=args.tol, progress=progress)
-    out = str(save_solution(solution, args.out)) if args.out is not None else None
+    out = failed = None
+    if args.out is not None:
+        try:
+            out = str(files.write_kept(args.out, lambda path: save_solution(solution, path), "the policy"))
+        except files.WriteFailed as error:  # the results are printed all the same
+            out, failed = str(files.kept_path(args.out)), error
     end = (f"exact target {task.target_counts.tolist()}" if task.exact else f"MSE < {task.mu:g}")
     rows, cols = args.grid
     print(f"optimal leader: {rows}x{cols} grid, N={task.n_agents}, beta={args.beta:g}, {end}, "
@@ -496,7 +540,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"expected iterations, uniformly random leader start: {solution.expected_iterations:.6f}")
     for v, value in enumerate(solution.per_start):
         print(f"  leader starting at vertex {v}: {value:.6f}")
-    if out is not None:
+    if out is not None and failed is None:
         print(f"wrote {out}")
     if args.json:
         print(json.dumps({
@@ -510,6 +554,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "max_dropped": solution.max_dropped,
             "out": out,
         }))
+    if failed is not None:
+        raise failed
     return 0
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robotherd.files import temporary_beside
+from robotherd.files import commit, discard, temporary_beside
 
 __all__ = ["RenderError", "VideoRecorder", "choose_gl_backend", "parse_size"]
 
@@ -110,7 +110,7 @@ class VideoRecorder:
                      mujoco.mjtRndFlag.mjRND_SKYBOX):
             self._renderer.scene.flags[flag] = 0
         self._camera = self._top_view(mujoco, model, testbed.data)
-        self._temp = temporary_beside(self.path, ".partial.mp4")  # ffmpeg writes it; close() renames it
+        self._temp = temporary_beside(self.path, ".mp4")  # ffmpeg writes it; close() renames it
         self._writer = imageio.get_writer(self._temp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
                                           pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="error",
                                           output_params=["-preset", "ultrafast", "-crf", "23"])
@@ -199,7 +199,7 @@ class VideoRecorder:
             self.abort()
             raise
         self._renderer.close()
-        os.replace(self._temp, self.path)
+        commit(self._temp, self.path)
         return self.path
 
     def abort(self) -> None:
@@ -209,7 +209,7 @@ class VideoRecorder:
         except Exception:  # the writer may already be broken; the file goes either way
             pass
         self._renderer.close()
-        self._temp.unlink(missing_ok=True)
+        discard(self._temp)
 
 
 def _font(size: int):

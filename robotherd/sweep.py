@@ -63,7 +63,6 @@ Command line: ``python -m robotherd.sweep PRESET [--set KEY=V1,V2,...] [--out DI
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import hashlib
@@ -78,7 +77,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from robotherd import cli
+from robotherd import cli, files
 from robotherd.files import atomic_write
 from robotherd.study import REPORTED, figure_png, report_markdown
 from robotherd.tabular import ALGORITHMS, EPSILON_DECAYS, MODELS, TrainConfig
@@ -180,6 +179,8 @@ class Job:
 
 _JOB_FIELDS = [f.name for f in dataclasses.fields(Job)]
 TRAIN = "train"
+MAX_JOBS = 10_000
+"""Most jobs a sweep may have (and values a setting may list); larger products are refused before they are built."""
 """The ``test_n`` value that stands for the job's own ``train_n``."""
 
 CSV_COLUMNS = ["job", *[n for n in _JOB_FIELDS if n != "test_n"][:3], "test_n",
@@ -233,6 +234,9 @@ def parse_set(text: str) -> tuple[str, tuple]:
             a, b, s = (_parse_value(key, x) for x in (start, stop, step or "1"))
             if TRAIN in (a, b, s) or s < 1 or b < a:
                 raise ValueError(f"--set {key}: {item!r} is not a range A..B:STEP with A <= B and STEP >= 1")
+            if (b - a) // s + 1 + len(parsed) > MAX_JOBS:
+                raise ValueError(f"--set {key}: {item!r} lists {(b - a) // s + 1} values, over the limit of "
+                                 f"{MAX_JOBS} per setting")
             parsed.extend(range(a, b + 1, s))
         else:
             parsed.append(_parse_value(key, item))
@@ -267,6 +271,10 @@ class Sweep:
         varying fastest), each checked."""
         keys = [k for k in _JOB_FIELDS if k != "test_n" and k in self.settings]
         tests = self.settings.get("test_n", (TRAIN,))
+        size = math.prod(len(self.settings[key]) for key in keys)
+        if size > MAX_JOBS or len(tests) > MAX_JOBS:
+            raise ValueError(f"the sweep has {size} jobs with {len(tests)} tested N each, over the limit of "
+                             f"{MAX_JOBS} jobs (and tested N): split it into smaller sweeps")
         grid = [()]
         for key in keys:
             grid = [point + (value,) for point in grid for value in self.settings[key]]
@@ -399,15 +407,24 @@ def _finished(out: Path, job: Job) -> dict | None:
     return record
 
 
-def _store(out: Path, job: Job, record: dict, previous: dict | None) -> dict:
+def _write_kept(path: Path, write: Callable[[Path], object], kept: list[str]) -> None:
+    """``write(path)``; a failure keeps the file under :func:`robotherd.files.kept_path` and notes it in ``kept``."""
+    try:
+        files.write_kept(path, write)
+    except files.WriteFailed as error:
+        kept.append(str(error))
+
+
+def _store(out: Path, job: Job, record: dict, previous: dict | None, kept: list[str]) -> dict:
     data = record.pop("policy_bytes")
     if previous and previous.get("training", {}).get("steps") == record["training"]["steps"]:
         # the same training again (it is seeded): keep the earlier record's figures and timings, so that the CSVs
         # of the sweeps that made it do not change, and add the new test Ns
         record["training"] = previous["training"]
         record["evaluations"] = record["evaluations"] | previous.get("evaluations", {})
-    atomic_write(_policy_file(out, job), data)
-    atomic_write(_job_file(out, job), (json.dumps(record, indent=1, sort_keys=True) + "\n").encode())
+    text = (json.dumps(record, indent=1, sort_keys=True) + "\n").encode()
+    _write_kept(_policy_file(out, job), lambda path: atomic_write(path, data), kept)
+    _write_kept(_job_file(out, job), lambda path: atomic_write(path, text), kept)
     return record
 
 
@@ -467,6 +484,8 @@ class SweepOutcome:
         skipped: jobs found finished.
         failed: ``(job id, error)`` of the jobs that raised.
         seconds: wall time (s), cluster start included.
+        kept: one message per file that could not be written, saying where it was kept instead
+            (:func:`robotherd.files.write_kept`); the sweep's results are whole there.
     """
 
     csv: Path
@@ -477,6 +496,7 @@ class SweepOutcome:
     skipped: int
     failed: list[tuple[str, str]]
     seconds: float
+    kept: list[str] = field(default_factory=list)
 
     @property
     def jobs_per_minute(self) -> float:
@@ -530,27 +550,30 @@ def run_sweep(sweep: Sweep, out: str | Path, results: str | Path | None = None, 
             else:
                 todo.append((job, None))
     failed: list[tuple[str, str]] = []
+    kept: list[str] = []
     if todo:
         def bar():
             return cli.progress(total=len(jobs), unit="jobs", desc=sweep.name, disable=not progress,
                                 initial=len(records))
 
-        failed = _run_on_dask(todo, out, records, scheduler, workers, bar, on_start)
+        failed = _run_on_dask(todo, out, records, scheduler, workers, bar, on_start, kept)
     results.mkdir(parents=True, exist_ok=True)
     rows = _rows(jobs, records, out, results)
     csv_path = results / f"{sweep.name}.csv"
-    _write_csv(csv_path, rows)
+    _write_kept(csv_path, lambda path: _write_csv(path, rows), kept)
     figure = None
     if sweep.figure and rows:
-        figure = write_figure(rows, results / f"{sweep.name}.png", sweep.figure)
+        figure = results / f"{sweep.name}.png"
+        _write_kept(figure, lambda path: write_figure(rows, path, sweep.figure), kept)
     report = None
     if sweep.figure and sweep.name in REPORTED:
-        report = write_report(results)
+        report = results / "report.md"
+        _write_kept(report, lambda path: write_report(results, path), kept)
     return SweepOutcome(csv_path, figure, report, len(jobs), len(todo), len(jobs) - len(todo), failed,
-                        time.monotonic() - start)
+                        time.monotonic() - start, kept)
 
 
-def _run_on_dask(todo, out: Path, records: dict, scheduler, workers, make_bar, on_start) -> list:
+def _run_on_dask(todo, out: Path, records: dict, scheduler, workers, make_bar, on_start, kept: list[str]) -> list:
     import logging
 
     from distributed import Client, LocalCluster, as_completed
@@ -587,7 +610,7 @@ def _run_on_dask(todo, out: Path, records: dict, scheduler, workers, make_bar, o
                     except Exception as error:  # noqa: BLE001 - a failed job is reported, the others go on
                         failed.append((job.id, f"{type(error).__name__}: {error}"))
                     else:
-                        records[job.id] = _store(out, job, record, previous)
+                        records[job.id] = _store(out, job, record, previous, kept)
                     future.release()
                     bar.update(1)
     finally:
@@ -603,11 +626,12 @@ def write_figure(rows: Sequence[dict], path: str | Path, kind: str) -> Path:
     return path
 
 
-def write_report(results: str | Path) -> Path:
-    """Write ``results/report.md`` (:func:`robotherd.study.report_markdown`) from the fig4/5/6 CSVs there."""
+def write_report(results: str | Path, path: str | Path | None = None) -> Path:
+    """Write ``path`` (default ``results/report.md``; :func:`robotherd.study.report_markdown`) from the
+    fig4/5/6 CSVs in ``results``."""
     results = Path(results)
     data = {name: read_csv(results / f"{name}.csv") for name in REPORTED if (results / f"{name}.csv").is_file()}
-    path = results / "report.md"
+    path = results / "report.md" if path is None else Path(path)
     atomic_write(path, report_markdown(data).encode())
     return path
 
@@ -618,7 +642,6 @@ def write_report(results: str | Path) -> Path:
 def _parser() -> cli.ArgumentParser:
     p = cli.ArgumentParser(
         prog=PROG,
-        formatter_class=argparse.HelpFormatter,  # the help texts name their defaults
         description="Run the paper's simulation study (figs. 4-6) as a sweep of train-and-test jobs on Dask: "
                     "train each policy (seeded), test it on every tested N (1000 runs, capped at 1000 "
                     "iterations), write a CSV (one row per job and tested N), the figure and report.md. "
@@ -626,17 +649,19 @@ def _parser() -> cli.ArgumentParser:
         epilog="Presets: fig4 (mu in 0.0005,0.001,0.0025,0.005; N=100; beta=0.05; D in 10,20), fig5 (N=10..100 by "
                "10; beta in 0.025,0.05,0.1; mu=0.0025; D=20), fig6 (trained on N in 10,100,1000, tested on "
                "N=10..100 by 10 and 1000; beta, mu and D as fig5), tiny (4 small jobs, seconds). Settings for "
-               "--set: " + ", ".join(_JOB_FIELDS) + "; test_n=train tests on the training N. Bad values exit "
-               "with status 2; failed jobs with status 1.",
+               "--set: " + ", ".join(_JOB_FIELDS) + f"; test_n=train tests on the training N. At most {MAX_JOBS} "
+               "jobs. Bad values and unwritable folders exit with status 2 before any job; failed jobs with status "
+               "1; files that could not be written after the jobs with status 74 (they are kept in the temporary "
+               "folder, the message says where).",
     )
     p.add_argument("preset", metavar="PRESET", help="fig4, fig5, fig6 or tiny")
     p.add_argument("--set", action="append", default=[], metavar="KEY=V1,V2",
                    help="replace or add a setting's values (comma-separated; integer ranges A..B:STEP); "
                         "repeatable, e.g. --set episodes=500 --set seed=0,1")
     p.add_argument("--out", type=Path, metavar="DIR", help="folder of the policies and job files "
-                   "(default renders/sweeps/PRESET)")
+                   f"(default renders/sweeps/PRESET); {files.FOLDERS_CREATED}")
     p.add_argument("--results", type=Path, metavar="DIR", help="folder of the CSV, figure and report.md "
-                   "(default --out)")
+                   f"(default --out); {files.FOLDERS_CREATED}")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask scheduler (tcp://host:8786) instead "
                    "of a local cluster")
     p.add_argument("--workers", type=cli.positive_int, metavar="N",
@@ -657,13 +682,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(job.id, "test_n=" + ",".join(map(str, job.test_n)))
         print(f"{len(jobs)} jobs, {sum(len(j.test_n) for j in jobs)} rows")
         return 0
-    out = args.out or Path("renders") / "sweeps" / args.preset
+    out = files.check_folder(args.out or Path("renders") / "sweeps" / args.preset, "--out")
+    if args.results is not None:
+        files.check_folder(args.results, "--results")
     outcome = run_sweep(sweep, out, args.results, args.scheduler, args.workers, progress=not args.quiet)
     wrote = ", ".join(str(p) for p in (outcome.csv, outcome.figure, outcome.report) if p is not None)
     print(f"{sweep.name}: {outcome.jobs} jobs ({outcome.ran} run, {outcome.skipped} already done) in "
           f"{outcome.seconds:.1f} s ({outcome.jobs_per_minute:.1f} jobs/min); wrote {wrote}")
     for job_id, error in outcome.failed:
         print(f"{PROG}: job {job_id} failed: {error}", file=sys.stderr)
+    if outcome.kept:
+        more = f" (and {len(outcome.kept) - 1} more files likewise)" if len(outcome.kept) > 1 else ""
+        raise files.WriteFailed(outcome.kept[0] + more)
     return 1 if outcome.failed else 0
 
 

@@ -9,6 +9,9 @@ A progress line on stderr (episodes, mean length of the last 100 episodes, steps
 SIGINT (Ctrl-C) or SIGTERM stops at the next episode boundary, writes ``x.checkpoint.npz`` next to ``--out`` and
 exits with status 128 + the signal number (130, 143) and no traceback; the same command with ``--resume``
 continues it and ends with exactly the table an uninterrupted run gives. A finished run removes its checkpoint.
+``--out`` is checked before training (:func:`robotherd.files.check_output`); if the policy cannot be written after
+training all the same, the finished run is kept as the checkpoint (``--resume`` then only writes the policy), or,
+where that fails too, under :func:`robotherd.files.kept_path`, and the exit status is 74.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from robotherd import cli
+from robotherd import cli, files
 from robotherd.graph import grid
 from robotherd.policy import save_policy
 from robotherd.tabular import (ALGORITHMS, EPSILON_DECAYS, MODELS, TrainConfig, TrainProgress, checkpoint_path,
@@ -38,7 +41,8 @@ def _parser() -> cli.ArgumentParser:
         description="Train a leader's herding policy on the count-based swarm with tabular SARSA (paper eq. 8) or "
                     "Q-learning (eq. 9), epsilon-greedy, and write it as a policy file.",
         epilog="Ctrl-C or SIGTERM writes OUT's checkpoint (x.npz -> x.checkpoint.npz) and exits with status 130 or "
-               "143; rerun the same command with --resume to continue it exactly. Bad values exit with status 2.",
+               "143; rerun the same command with --resume to continue it exactly. Bad values exit with status 2; a policy "
+               "that cannot be written after training exits with 74 and is kept as the checkpoint.",
     )
     p.add_argument("--algo", choices=ALGORITHMS, required=True, help="the TD update rule")
     p.add_argument("--model", choices=MODELS, default=_DEFAULTS.model,
@@ -68,32 +72,13 @@ def _parser() -> cli.ArgumentParser:
     p.add_argument("--epsilon-min", type=cli.probability, default=_DEFAULTS.epsilon_min,
                    help="epsilon of the last episode when decaying")
     p.add_argument("--seed", type=cli.non_negative_int, default=_DEFAULTS.seed, help="seed of the run's generator")
-    p.add_argument("--out", type=Path, required=True, metavar="PATH", help="policy file to write (.npz)")
+    p.add_argument("--out", type=Path, required=True, metavar="PATH",
+                   help=f"policy file to write (.npz), checked before training; {files.FOLDERS_CREATED}")
     p.add_argument("--resume", action="store_true", help="continue from OUT's checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object {steps, episodes, seconds, steps_per_second, out} last")
     return p
-
-
-class _Stop:
-    """Turns SIGINT/SIGTERM into a request honoured at the next episode boundary."""
-
-    def __init__(self):
-        self.signal: int | None = None
-        self._old = {}
-
-    def __enter__(self):
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum, frame):
-        self.signal = signum
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -102,31 +87,41 @@ def main(argv: Sequence[str] | None = None) -> int:
                        args.mu, args.exact)
     config = TrainConfig(args.algo, args.alpha, args.gamma, args.epsilon, args.epsilon_decay, args.epsilon_min,
                          args.episodes, args.max_iterations, args.seed, args.model)
+    files.check_output(args.out, "--out", (".npz",))
     checkpoint = checkpoint_path(args.out)
     state = load_checkpoint(checkpoint, task, config) if args.resume else None
     # The handlers are in place before the bar shows: once "episode" is on stderr, a signal is a clean stop.
-    with _Stop() as stop, cli.progress(config.episodes, "episode", config.algo, args.quiet,
-                                       state.episode if state else 0) as bar:
+    with cli.deferred_interrupts() as received, cli.progress(config.episodes, "episode", config.algo, args.quiet,
+                                                             state.episode if state else 0) as bar:
         def progress(p: TrainProgress) -> bool:
             bar.set_postfix_str(f"recent length {p.recent_length:.1f}, {p.steps_per_second / 1e6:.2f} M steps/s",
                                 refresh=False)
             bar.update(p.episode - bar.n)
-            return stop.signal is not None
+            return received() is not None
 
         result = train(task, config, progress=progress, state=state)
         bar.close()
+
+        def keep_checkpoint(why: str) -> str:
+            kept = files.write_kept(checkpoint, lambda path: save_checkpoint(path, result.state, task, config),
+                                    "the checkpoint")  # raises WriteFailed, naming where, if it cannot
+            return f"{why}; checkpoint {kept}; rerun with --resume to continue"
+
         if not result.finished:
-            save_checkpoint(checkpoint, result.state, task, config)
-            name = signal.Signals(stop.signal).name
-            print(f"{PROG}: {name}: stopped after episode {result.episodes}/{config.episodes}; checkpoint "
-                  f"{checkpoint}; rerun with --resume to continue", file=sys.stderr)
-            return 128 + stop.signal
+            name = signal.Signals(received()).name
+            print(f"{PROG}: {keep_checkpoint(f'{name}: stopped after episode {result.episodes}/{config.episodes}')}",
+                  file=sys.stderr)
+            return cli.interrupt_status(received())
         training = config.to_dict() | {
             "steps": result.steps,
             "seconds": round(result.seconds, 3),
             "mean_length_last_100": float(result.lengths[-100:].mean()),
         }
-        save_policy(args.out, result.q, task, config.algo, training)
+        try:
+            save_policy(args.out, result.q, task, config.algo, training)
+        except OSError as error:
+            raise files.WriteFailed(keep_checkpoint(f"cannot write {str(args.out)!r} ({error.strerror or error}); "
+                                                    f"the trained table is kept")) from None
         checkpoint.unlink(missing_ok=True)
     summary = {"steps": result.steps, "episodes": result.episodes, "seconds": round(result.seconds, 4),
                "steps_per_second": round(result.steps_per_second, 1), "out": str(args.out)}

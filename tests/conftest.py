@@ -4,3 +4,39 @@ import os
 
 # MuJoCo picks its GL backend when first imported, whichever test imports it first.
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+import subprocess  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+def _mount_tmpfs(folder, options):
+    folder.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)], capture_output=True)
+    return done.returncode == 0
+
+
+@pytest.fixture()
+def read_only_folder(tmp_path):
+    """A folder no file can be created in: a read-only tmpfs mount as root, a mode-555 folder otherwise."""
+    folder = tmp_path / "read-only"
+    if os.geteuid() == 0:
+        if not _mount_tmpfs(folder, "ro,size=64k"):
+            pytest.skip("root, but mount -t tmpfs is not permitted here")
+        yield folder
+        subprocess.run(["umount", str(folder)], check=True)
+    else:
+        folder.mkdir(mode=0o555)
+        yield folder
+        folder.chmod(0o755)
+
+
+@pytest.fixture()
+def full_folder(tmp_path):
+    """A writable folder of 8 KiB (a tmpfs mount, root only): empty files fit, anything real fails with ENOSPC."""
+    folder = tmp_path / "full"
+    if os.geteuid() != 0 or not _mount_tmpfs(folder, "size=8k"):
+        pytest.skip("a small tmpfs needs root and mount")
+    yield folder
+    subprocess.run(["umount", str(folder)], check=True)

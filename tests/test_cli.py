@@ -1,6 +1,11 @@
 """Shared command-line pieces: value parsers, one-line errors with exit status 2."""
 
 import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 
@@ -39,3 +44,65 @@ def test_parser_errors_exit_2_with_one_line(capsys):
         parser.parse_args(["--n", "0"])
     assert stop.value.code == 2
     assert capsys.readouterr().err == "prog: error: argument --n: '0' must be an integer >= 1\n"
+
+
+def _interrupt_at_import(module, args, sig, imported):
+    """Start ``python -m module`` with ``-X importtime`` and send ``sig`` once it has imported ``imported``; return
+    the exit status and stderr without the import-time lines."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-X", "importtime", "-m", module, *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    for line in proc.stderr:
+        if line.rstrip().endswith(f"| {imported}") or line.rstrip().endswith(f"|   {imported}"):
+            break
+        if line.strip().split("|")[-1].strip() == imported:
+            break
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, [line for line in err.splitlines() if not line.startswith("import time:")]
+
+
+def test_a_signal_during_the_start_up_imports_is_one_line_and_128_plus_the_signal(tmp_path):
+    status, err = _interrupt_at_import("robotherd.train", ["--algo", "sarsa", "--out", str(tmp_path / "x.npz")],
+                                       signal.SIGINT, "numpy")
+    assert (status, err) == (130, ["python -m robotherd.train: interrupted by SIGINT during start-up"])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sigterm_while_mujoco_is_imported_is_143_not_an_import_error():
+    # MuJoCo's extension modules turn an exception raised inside their initialization into ImportError.
+    status, err = _interrupt_at_import("robotherd.experiment", ["--policy", "sarsa", "--no-video"], signal.SIGTERM,
+                                       "mujoco._version")
+    assert (status, err) == (143, ["python -m robotherd.experiment: interrupted by SIGTERM"])
+
+
+def test_run_reports_an_interrupt_that_a_library_turned_into_another_error(capsys):
+    def main(argv):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
+        except KeyboardInterrupt:
+            raise ImportError("initialization failed") from None
+
+    assert cli.run(main, "prog", []) == 130
+    assert capsys.readouterr().err == "prog: interrupted by SIGINT\n"
+
+
+def test_other_exit_statuses_are_not_an_interruption(capsys):
+    def bug(argv):
+        raise RuntimeError("a bug")
+
+    assert cli.run(bug, "prog", []) == cli.EXIT_BUG
+    err = capsys.readouterr().err
+    assert "Traceback" in err and err.splitlines()[-1].startswith("prog: internal error")
+
+
+def test_help_says_defaults_only_where_they_say_something():
+    parser = cli.ArgumentParser(prog="prog")
+    parser.add_argument("--needed", required=True, help="required")
+    parser.add_argument("--maybe", help="unset (default: the policy's)")
+    parser.add_argument("--flag", action="store_true", help="a flag")
+    parser.add_argument("--rate", type=float, default=0.0, help="a rate")
+    text = parser.format_help()
+    assert "None" not in text and "default: False" not in text and "(default: 0.0)" in text
+    assert text.count("default") == 2

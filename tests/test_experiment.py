@@ -3,6 +3,7 @@
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -93,6 +94,7 @@ def other_graph_policy(tmp_path):
         (("--policy", "sarsa", "--beta", "-1"), "beta for edge"),
         (("--policy", "sarsa", "--size", "100x100"), "no room for the panel"),
         (("--policy", "sarsa", "--epsilon", "2"), "must be a number in"),
+        (("--policy", "sarsa", "--speed", "1e-9"), "over the limit of 14400 s"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_and_no_file(tmp_path, args, message):
@@ -101,6 +103,33 @@ def test_bad_input_exits_2_with_one_line_and_no_file(tmp_path, args, message):
     assert run.returncode == 2
     assert run.stderr.count("\n") == 1 and message in run.stderr, run.stderr
     assert "Traceback" not in run.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_video_path_that_cannot_be_written_is_refused_before_the_run(tmp_path, read_only_folder):
+    (tmp_path / "dir.mp4").mkdir()
+    (tmp_path / "file").write_text("")
+    for video, message in ((tmp_path / "dir.mp4", "is a directory"), (read_only_folder / "v.mp4", "Read-only"),
+                           (tmp_path / "file" / "v.mp4", "is a file, not a folder")):
+        run = experiment("--policy", "sarsa", "--video", str(video), cwd=tmp_path)
+        assert run.returncode == 2 and run.stderr.count("\n") == 1 and message in run.stderr, run.stderr
+        assert run.stdout == ""  # the run did not start
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_mid_run_removes_the_partial_video(tmp_path, sig):
+    video = tmp_path / "v.mp4"
+    proc = subprocess.Popen([sys.executable, "-m", "robotherd.experiment", "--policy", "sarsa", "--video",
+                             str(video), "--size", "320x180"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=tmp_path, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    for line in proc.stdout:
+        if line.startswith("k=  2"):  # frames are being written
+            break
+    assert list(tmp_path.glob(".v.mp4.*.partial.mp4"))
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + sig and "Traceback" not in err
+    assert err.replace("\r", "\n").splitlines()[-1] == f"python -m robotherd.experiment: interrupted by {sig.name}"
     assert list(tmp_path.iterdir()) == []
 
 

@@ -1,10 +1,14 @@
-"""Atomic writes: the old file or the whole new one, ordinary permissions, no leftovers."""
+"""Output files: checked before the work, atomic, no partial file outlives its writer, kept when a write fails."""
 
 import os
+import signal
 import stat
+import subprocess
+import sys
 
 import pytest
 
+from robotherd import files
 from robotherd.files import atomic_file, atomic_write, temporary_beside
 
 
@@ -28,6 +32,57 @@ def test_an_error_half_way_keeps_the_old_file(tmp_path):
     assert path.read_bytes() == b"old" and list(tmp_path.iterdir()) == [path]
 
 
-def test_temporary_beside_is_hidden_next_to_the_target(tmp_path):
-    temp = temporary_beside(tmp_path / "video.mp4", ".partial.mp4")
-    assert temp.parent == tmp_path and temp.name.startswith(".video.mp4.") and temp.name.endswith(".partial.mp4")
+def test_temporary_beside_is_hidden_next_to_the_target_and_names_its_process(tmp_path):
+    temp = temporary_beside(tmp_path / "video.mp4", ".mp4")
+    assert temp.parent == tmp_path and temp.name.startswith(f".video.mp4.{os.getpid()}.")
+    assert temp.name.endswith(".partial.mp4")
+    files.remove_partials()  # what the signal handlers call
+    assert not temp.exists()
+
+
+@pytest.mark.parametrize("name, message", [("x.txt", "must be a .npz file"), ("dir.npz", "is a directory"),
+                                           ("file/x.npz", "is a file, not a folder")])
+def test_check_output_refuses_a_bad_path_before_the_work(tmp_path, name, message):
+    (tmp_path / "dir.npz").mkdir()
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match=message):
+        files.check_output(tmp_path / name, "--out", (".npz",))
+
+
+def test_check_output_refuses_a_folder_that_takes_no_file_and_creates_missing_ones(tmp_path, read_only_folder):
+    with pytest.raises(ValueError, match="--out .*x.npz.: cannot write in folder .*read-only"):
+        files.check_output(read_only_folder / "x.npz", "--out", (".npz",))
+    assert files.check_output(tmp_path / "new" / "deeper" / "x.npz", "--out", (".npz",)).parent.is_dir()
+    assert list((tmp_path / "new" / "deeper").iterdir()) == []  # the probe file is gone
+
+
+def test_a_partial_file_left_by_sigkill_is_removed_by_the_next_write_to_the_target(tmp_path):
+    target = tmp_path / "a.bin"
+    writer = subprocess.Popen([sys.executable, "-c", f"""
+import sys, time
+from robotherd.files import atomic_file
+with atomic_file({str(target)!r}) as handle:
+    handle.write(b"half"); handle.flush(); print("writing", flush=True); time.sleep(60)
+"""], stdout=subprocess.PIPE, text=True)
+    assert writer.stdout.readline() == "writing\n"
+    writer.send_signal(signal.SIGKILL)
+    writer.wait()
+    (left,) = tmp_path.iterdir()
+    assert left.name.startswith(f".a.bin.{writer.pid}.") and ".partial" in left.name
+    alive = temporary_beside(target)  # this process's: alive, so a second writer leaves it alone
+    atomic_write(target, b"whole")
+    assert sorted(tmp_path.iterdir()) == sorted([target, alive]) and target.read_bytes() == b"whole"
+    files.discard(alive)
+
+
+def test_write_kept_keeps_the_data_when_the_disk_is_full(full_folder, tmp_path, monkeypatch):
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    monkeypatch.setattr(files.tempfile, "tempdir", None)  # re-read TMPDIR
+    path = full_folder / "big.bin"
+    data = os.urandom(64 * 1024)
+    with pytest.raises(files.WriteFailed, match="No space left on device.*the data is kept in") as error:
+        files.write_kept(path, lambda p: atomic_write(p, data), "the data")
+    kept = files.kept_path(path)
+    assert str(kept) in str(error.value) and kept.read_bytes() == data and str(kept).startswith(str(tmp_path))
+    assert list(full_folder.iterdir()) == []  # no partial file left on the full disk

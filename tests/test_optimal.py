@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from scipy.stats import multinomial
 
-from robotherd import swarm
+from robotherd import cli, files, swarm
 from robotherd.evaluate import evaluate
 from robotherd.graph import from_adjacency, grid
-from robotherd.optimal import (CompositionSpace, leader_distances, main, policy_table, solve, stay_transitions,
-                               terminal_mask)
+from robotherd.optimal import (MAX_SOLVE_BYTES, CompositionSpace, leader_distances, main, policy_table, solve,
+                               solve_bytes, stay_transitions, terminal_mask)
 from robotherd.policy import Policy, load_policy
 from robotherd.task import HerdingTask
 
@@ -232,3 +232,34 @@ def test_solver_arguments_are_checked():
         solve(task, threshold=1)
     with pytest.raises(RuntimeError, match="did not reach"):
         solve(task, max_sweeps=3)
+
+
+def test_a_huge_problem_is_refused_before_allocating(capsys):
+    import tracemalloc
+
+    tracemalloc.start()
+    assert cli.run(main, "optimal", ["--agents", "1000000", "--beta", "0.1", "--exact"]) == 2
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "GiB, over the limit of 16 GiB" in err and "1.67e+17 count states" in err
+    assert peak < 50 * 2**20
+    assert solve_bytes(HerdingTask(n_agents=100, beta=0.1, exact=True)) < MAX_SOLVE_BYTES  # README's N=100 runs
+
+
+def test_out_that_cannot_be_written_is_refused_before_the_solve_and_a_late_failure_keeps_the_policy(
+        tmp_path, full_folder, monkeypatch, capsys):
+    (tmp_path / "dir.npz").mkdir()
+    args = ["--agents", "10", "--beta", "0.1", "--exact", "--quiet", "--out"]
+    assert cli.run(main, "optimal", [*args, str(tmp_path / "dir.npz")]) == 2
+    assert capsys.readouterr() == ("", f"optimal: error: --out {str(tmp_path / 'dir.npz')!r} is a directory; give a "
+                                       f"file name in it, e.g. {str(tmp_path / 'dir.npz' / 'name.npz')!r}\n")
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    monkeypatch.setattr("tempfile.tempdir", None)
+    assert cli.run(main, "optimal", [*args, str(full_folder / "o.npz"), "--json"]) == cli.EXIT_WRITE_FAILED
+    out, err = capsys.readouterr()
+    kept = files.kept_path(full_folder / "o.npz")
+    assert "expected iterations" in out and json.loads(out.splitlines()[-1])["out"] == str(kept)
+    assert err.count("\n") == 1 and "No space left on device" in err and str(kept) in err
+    assert load_policy(kept).algorithm == "value-iteration"

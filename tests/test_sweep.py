@@ -13,11 +13,12 @@ import time
 import numpy as np
 import pytest
 
-from robotherd import cli
+from robotherd import cli, files
+from robotherd import sweep as sweep_module
 from robotherd.evaluate import evaluate
 from robotherd.policy import load_policy
 from robotherd.graph import grid
-from robotherd.sweep import (CSV_COLUMNS, PROG, Job, _write_csv, main, parse_set, preset, run_sweep,
+from robotherd.sweep import (CSV_COLUMNS, PROG, Job, _write_csv, main, parse_set, preset, run_job, run_sweep,
                              trapped_states, write_report)
 
 TIMINGS = ("train_seconds", "eval_seconds")
@@ -114,7 +115,7 @@ def test_tiny_on_a_local_cluster_then_a_rerun_skips_everything_and_a_lost_job_fi
     assert (third.ran, third.skipped) == (1, len(jobs) - 1)
     rows_third = _check_outputs(third, out, jobs)
     assert _without_timings(rows_third) == _without_timings(rows)
-    assert not [p for p in out.rglob("*.tmp")]
+    assert not [p for p in out.rglob("*.partial*")]
 
     # a wider test_n reruns every job for the union; a narrower one then skips them all
     wider = run_sweep(sweep.with_settings({"test_n": (10, 20, 30)}), out, workers=2, progress=False)
@@ -203,6 +204,8 @@ def test_report_says_holds_for_data_that_follow_the_paper_and_is_a_function_of_t
     (["tiny", "--set", "runs=0"], "runs is 0"),
     (["tiny", "--workers", "0"], "--workers"),
     (["tiny", "--scheduler", "nonsense"], "cannot reach the Dask scheduler at 'nonsense'"),
+    (["tiny", "--set", "seed=0..1000000", "--dry-run"], "lists 1000001 values, over the limit of 10000"),
+    (["fig5", "--set", "seed=0..999", "--set", "D=1..20", "--dry-run"], "1200000 jobs"),
 ])
 def test_bad_preset_or_set_is_one_line_and_exit_2(argv, message, capsys, tmp_path):
     try:
@@ -213,6 +216,42 @@ def test_bad_preset_or_set_is_one_line_and_exit_2(argv, message, capsys, tmp_pat
     err = capsys.readouterr().err
     assert err.startswith(f"{PROG}: error: ") and message in err and err.count("\n") == 1
     assert not any(tmp_path.iterdir())
+
+
+def test_folders_are_checked_before_the_jobs_and_results_written_late_are_kept(tmp_path, full_folder,
+                                                                             monkeypatch, capsys):
+    (tmp_path / "file").write_text("")
+    assert cli.run(main, PROG, ["tiny", "--out", str(tmp_path / "file" / "x")]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+    out = tmp_path / "out"
+    sweep = preset("tiny")
+    for job in sweep.jobs():  # finished jobs, so the rerun below needs no cluster
+        sweep_module._store(out, job, run_job(job), None, [])
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    monkeypatch.setattr("tempfile.tempdir", None)
+    assert cli.run(main, PROG, ["tiny", "--out", str(out), "--results", str(full_folder)]) == cli.EXIT_WRITE_FAILED
+    err = capsys.readouterr().err
+    kept = files.kept_path(full_folder / "tiny.png")  # the 8 KiB fit the CSV, not the figure
+    assert err.count("\n") == 1 and "No space left on device" in err and str(kept) in err
+    assert kept.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and list(full_folder.iterdir()) == [full_folder / "tiny.csv"]
+    assert len(_read(full_folder / "tiny.csv")) == sum(len(job.test_n) for job in sweep.jobs())
+
+
+def test_sigterm_mid_sweep_is_one_line_and_leaves_no_partial_file(tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "robotherd.sweep", "tiny", "--out", str(out), "--workers", "1",
+                             "--set", "episodes=2000000"], stderr=subprocess.PIPE, text=True)
+    for line in proc.stderr:
+        if line.startswith("tiny:"):  # the progress bar: the jobs are running
+            break
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143 and "Traceback" not in err
+    assert err.replace("\r", "\n").splitlines()[-1] == f"{PROG}: interrupted by SIGTERM"
+    assert not list(out.rglob(".*partial*"))
+    for job_file in out.rglob("*.json"):  # a job that finished before the signal is whole
+        assert json.loads(job_file.read_text())["evaluations"]
 
 
 def test_help_and_dry_run_from_the_shell():

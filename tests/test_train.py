@@ -1,6 +1,7 @@
 """The train command: JSON, errors, and a real SIGINT/SIGTERM then --resume giving the uninterrupted table."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -71,6 +72,31 @@ def test_bad_values_one_line_exit_2(tmp_path, bad, word):
     done = _train("--algo", "sarsa", "--out", str(tmp_path / "x.npz"), *bad)
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1 and word in done.stderr
+
+
+def test_an_out_that_cannot_be_written_is_refused_before_training(read_only_folder, tmp_path):
+    (tmp_path / "dir.npz").mkdir()
+    for out in (read_only_folder / "x.npz", tmp_path / "dir.npz"):
+        done = _train("--algo", "sarsa", "--out", str(out), "--episodes", "1000000")
+        assert done.returncode == 2 and len(done.stderr.splitlines()) == 1 and str(out) in done.stderr
+        assert "episode" not in done.stderr  # no training started
+
+
+def test_a_policy_that_cannot_be_written_after_training_is_kept_as_a_checkpoint(full_folder, tmp_path):
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    args = ["--algo", "sarsa", "--agents", "10", "--exact", "--episodes", "300", "--quiet"]
+    done = _train(*args, "--out", str(full_folder / "x.npz"), env=dict(os.environ, TMPDIR=str(temp)))
+    assert done.returncode == 74 and len(done.stderr.splitlines()) == 1, done.stderr
+    assert "No space left on device" in done.stderr and "checkpoint" in done.stderr
+    (kept,) = temp.rglob("x.checkpoint.npz")  # the disk is full, so the checkpoint went to TMPDIR
+    assert str(kept) in done.stderr and list(full_folder.iterdir()) == []
+    out = tmp_path / "x.npz"  # moved next to a writable --out, --resume writes the very policy of a plain run
+    kept.rename(tmp_path / "x.checkpoint.npz")
+    assert _train(*args, "--out", str(out), "--resume").returncode == 0
+    assert _train(*args, "--out", str(tmp_path / "plain.npz")).returncode == 0
+    assert np.array_equal(load_policy(out).q, load_policy(tmp_path / "plain.npz").q)
+    assert not (tmp_path / "x.checkpoint.npz").exists()
 
 
 def test_help_explains_the_options():
