@@ -28,8 +28,9 @@ import numpy as np
 from robotherd import cli
 from robotherd.policy import Policy, load_policy
 from robotherd.swarm import step_inplace
-from robotherd.tabular import _f_index, _is_terminal, _kernel_args, _sq_error, _uniform_int, choose_action
-from robotherd.task import HerdingTask
+from robotherd.sampling import uniform_int
+from robotherd.tabular import choose_action, observe_counts, state_row, task_arrays
+from robotherd.task import HerdingTask, counts_terminal
 
 __all__ = ["EvaluationResult", "evaluate", "main"]
 
@@ -64,28 +65,26 @@ class EvaluationResult:
 
 
 @numba.njit(cache=True)
-def _evaluate_kernel(q, policy_d, epsilon, runs, max_iterations, initial, exact, target_counts, target_fractions,
-                     mu, task_d, move, stay, repulsion, options, n_options, rng, iterations, terminated):
-    m = initial.shape[0]
-    n = 0
-    for v in range(m):
-        n += initial[v]
+def _evaluate_kernel(q, epsilon, runs, max_iterations, task, rng, iterations, terminated):
+    m = task.initial.shape[0]
     counts = np.empty(m, dtype=np.int64)
+    levels = np.empty(m, dtype=np.int64)
+    D, n, level_table, sq_table, target_fractions = task.D, task.n, task.level_table, task.sq_table, \
+        task.target_fractions
     for r in range(runs):
-        counts[:] = initial
-        leader = _uniform_int(m, rng)
-        f_index = _f_index(counts, policy_d, n)
-        sq = _sq_error(counts, n, target_fractions)
-        done = _is_terminal(counts, sq, exact, target_counts, mu)
+        counts[:] = task.initial
+        leader = uniform_int(m, rng)
+        sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
+        done = counts_terminal(counts, sq, task.exact, task.target_counts, task.mu)
         k = 0
         while not done and k < max_iterations:
-            a = choose_action(q, f_index * m + leader, options[leader], n_options[leader], epsilon, rng)
-            leader = step_inplace(counts, leader, a, move, stay, repulsion, rng)
+            a = choose_action(q, state_row(levels, leader, D), task.options, leader, task.n_options[leader],
+                              epsilon, rng)
+            leader = step_inplace(counts, leader, a, task.move, task.stay, task.repulsion, rng)
             k += 1
-            if a == stay:
-                f_index = _f_index(counts, policy_d, n)
-                sq = _sq_error(counts, n, target_fractions)
-                done = _is_terminal(counts, sq, exact, target_counts, mu)
+            if a == task.stay:
+                sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
+                done = counts_terminal(counts, sq, task.exact, task.target_counts, task.mu)
         iterations[r] = k
         terminated[r] = done
 
@@ -120,8 +119,8 @@ def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 
     iterations = np.zeros(runs, dtype=np.int64)
     terminated = np.zeros(runs, dtype=np.bool_)
     start = time.perf_counter()
-    _evaluate_kernel(policy.flat, int(policy.task.D), float(epsilon), int(runs), int(max_iterations),
-                     *_kernel_args(task), rng, iterations, terminated)
+    _evaluate_kernel(policy.flat, float(epsilon), int(runs), int(max_iterations), task_arrays(task), rng,
+                     iterations, terminated)
     seconds = time.perf_counter() - start
     return EvaluationResult(
         mean=float(iterations.mean()), std=float(iterations.std()), median=float(np.median(iterations)),

@@ -28,13 +28,18 @@ import os
 import re
 import tempfile
 import time
+import zipfile
+import zlib
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["FOLDERS_CREATED", "WriteFailed", "atomic_file", "atomic_write", "check_folder", "check_output",
-           "commit", "discard", "kept_path", "package_data", "remove_partials", "remove_stale", "temporary_beside", "write_kept"]
+import numpy as np
+
+__all__ = ["FOLDERS_CREATED", "NPZ_READ_ERRORS", "WriteFailed", "atomic_file", "atomic_savez", "atomic_write",
+           "check_folder", "check_output", "commit", "discard", "kept_path", "package_data", "remove_partials",
+           "remove_stale", "temporary_beside", "write_kept"]
 
 FOLDERS_CREATED = "missing folders are created"
 """The words the commands' ``--help`` uses for what :func:`check_folder` does with a missing folder."""
@@ -43,6 +48,10 @@ _PACKAGE_DATA = ExitStack()
 atexit.register(_PACKAGE_DATA.close)
 _LIVE: set[Path] = set()  # partial files of this process not yet renamed or removed
 _LEGACY_AGE = 3600.0  # s; partial files of older versions (no process id in the name) older than this are stale
+
+NPZ_READ_ERRORS = (OSError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, KeyError)
+"""What ``numpy.load`` of a damaged or foreign .npz raises besides ``ValueError``: an unreadable or truncated file,
+a broken zip directory, a corrupt compressed stream, a missing member."""
 
 
 class WriteFailed(OSError):
@@ -222,3 +231,9 @@ def package_data(folder: str) -> Path:
     """
     resource = importlib.resources.files("robotherd") / folder
     return Path(_PACKAGE_DATA.enter_context(importlib.resources.as_file(resource)))
+
+
+def atomic_savez(path: str | Path, **arrays) -> None:
+    """Write ``arrays`` to ``path`` as a compressed .npz (``numpy.savez_compressed``), atomically."""
+    with atomic_file(path) as handle:
+        np.savez_compressed(handle, **arrays)

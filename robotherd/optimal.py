@@ -248,15 +248,8 @@ def leader_distances(graph: Graph) -> np.ndarray:
 
 
 def terminal_mask(task: HerdingTask, space: CompositionSpace) -> np.ndarray:
-    """``(S,)`` bool, the count states where ``task.is_terminal`` holds (vectorised, checked near ``mu``)."""
-    counts = space.counts
-    if task.target_counts is not None:
-        return np.all(counts == task.target_counts, axis=1)
-    mse = np.mean((counts / task.n_agents - task.target_fractions) ** 2, axis=1)
-    mask = mse < task.mu
-    for i in np.flatnonzero(np.abs(mse - task.mu) <= 1e-12 * max(task.mu, 1.0)):
-        mask[i] = task.is_terminal(counts[i])
-    return mask
+    """``(S,)`` bool, the count states where ``task.is_terminal`` holds (:meth:`HerdingTask.terminal_mask`)."""
+    return task.terminal_mask(space.counts)
 
 
 def _gap(values: np.ndarray, new: np.ndarray, up: float, down: float) -> float:

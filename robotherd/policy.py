@@ -24,7 +24,6 @@ import datetime
 import hashlib
 import json
 import re
-import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -33,8 +32,9 @@ import numpy as np
 import robotherd
 from robotherd.files import package_data
 from robotherd.graph import from_adjacency, grid
-from robotherd.tabular import _f_index_of, atomic_savez, table_shape
-from robotherd.task import HerdingTask
+from robotherd.files import NPZ_READ_ERRORS, atomic_savez
+from robotherd.tabular import action_options, epsilon_greedy, greedy_action, state_row, table_shape
+from robotherd.task import HerdingTask, levels
 
 __all__ = ["POLICY_ALGORITHMS", "POLICY_DIR", "Policy", "load_policy", "policy_names", "resolve_policy",
            "save_policy", "task_from_dict"]
@@ -89,6 +89,7 @@ class Policy:
         self.metadata = dict(metadata or {})
         self.path = path
         self._flat = q.reshape(-1, q.shape[-1])
+        self._options, self._n_options = action_options(task.graph)
 
     @property
     def algorithm(self) -> str | None:
@@ -99,17 +100,20 @@ class Policy:
         """The table as ``(n_states, A)`` rows indexed by :func:`robotherd.tabular.state_index`."""
         return self._flat
 
-    def values(self, counts, leader: int) -> np.ndarray:
-        """The A action values at ``counts`` (any total, discretized with the policy's D) and ``leader``."""
+    def row(self, counts, leader: int) -> int:
+        """The table row at ``counts`` (any total N, discretized with the policy's D: :func:`robotherd.task.level`)
+        and ``leader`` (:func:`robotherd.tabular.state_row`)."""
         counts = np.asarray(counts)
         m = self.task.n_vertices
         if counts.shape != (m,) or np.any(counts < 0) or np.any(counts != np.round(counts)) or counts.sum() < 1:
             raise ValueError(f"counts {counts.tolist()} must be {m} whole numbers >= 0 with a positive sum")
         leader = self.task.check_leader(leader)
         counts = counts.astype(np.int64)
-        n, d = int(counts.sum()), self.task.D
-        f = (2 * d * counts + n) // (2 * n)
-        return self._flat[int(_f_index_of(f, d)) * m + leader]
+        return int(state_row(levels(counts, int(counts.sum()), self.task.D), leader, self.task.D))
+
+    def values(self, counts, leader: int) -> np.ndarray:
+        """The A action values at ``counts`` (any total, discretized with the policy's D) and ``leader``."""
+        return self._flat[self.row(counts, leader)]
 
     def act(self, counts, leader: int, rng: np.random.Generator | None = None, epsilon: float = 0.0):
         """The epsilon-greedy action at ``counts`` and ``leader``; returns ``(action, was_random)``.
@@ -118,21 +122,20 @@ class Policy:
         actions available at the leader's vertex are candidates (the paper's ``A_v``,
         :attr:`robotherd.graph.Graph.valid`: a move off the grid is never chosen). With probability ``epsilon``
         the action is uniform over them (``was_random`` True); otherwise it is the greedy one among them, ties
-        broken uniformly with ``rng``, or the lowest tied action when ``rng`` is None.
+        broken uniformly with ``rng``, or the lowest tied action when ``rng`` is None. With an ``rng`` this is the
+        compiled rule of the trainer and the evaluator, :func:`robotherd.tabular.epsilon_greedy`, drawing the same
+        uniforms from ``rng``.
         """
         if not (0 <= epsilon <= 1):
             raise ValueError(f"epsilon is {epsilon!r}; it must be in [0, 1]")
         if epsilon > 0 and rng is None:
             raise ValueError("epsilon > 0 needs a numpy Generator rng")
-        row = self.values(counts, leader)
-        options = np.flatnonzero(self.task.graph.valid[leader])
-        if epsilon > 0 and rng.random() < epsilon:
-            return int(options[rng.integers(options.size)]), True
-        values = row[options]
-        best = options[values == values.max()]
-        if rng is None or best.size == 1:
-            return int(best[0]), False
-        return int(best[rng.integers(best.size)]), False
+        s = self.row(counts, leader)
+        n = self._n_options[leader]
+        if rng is None:
+            return int(greedy_action(self._flat, s, self._options, leader, n)), False
+        action, explored = epsilon_greedy(self._flat, s, self._options, leader, n, float(epsilon), rng)
+        return int(action), bool(explored)
 
     def __repr__(self) -> str:
         where = f" from {str(self.path)!r}" if self.path else ""
@@ -233,9 +236,7 @@ def load_policy(name_or_path: str | Path) -> Policy:
         if str(error).startswith(where):
             raise
         raise ValueError(f"{where} is unreadable, truncated or corrupt ({error})") from None
-    except (OSError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile, KeyError, RuntimeError) as error:
-        raise ValueError(f"{where} is unreadable, truncated or corrupt ({type(error).__name__}: {error})") from None
-    except Exception as error:  # noqa: BLE001 - zlib and friends raise their own types on corrupt data
+    except NPZ_READ_ERRORS as error:
         raise ValueError(f"{where} is unreadable, truncated or corrupt ({type(error).__name__}: {error})") from None
     try:
         metadata = json.loads(text)

@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-__all__ = ["TABLE_N", "BinomialTable", "binomial", "binomial_table", "tabulated_binomial"]
+__all__ = ["TABLE_N", "BinomialTable", "binomial", "binomial_table", "tabulated_binomial", "uniform_int"]
 
 TABLE_N = 256
 """Largest trial count :func:`tabulated_binomial` draws from a table; larger draws use :func:`binomial`."""
@@ -199,3 +199,10 @@ def tabulated_binomial(n, row, table, rng):
     while i < last and u >= cdf[i]:
         i += 1
     return i - first + binomial(0 if small else n, p[row], log_q[row], rng)
+
+
+@numba.njit(cache=True, inline="always")
+def uniform_int(k, rng):
+    """``floor(k U)`` for one ``U = rng.random()``: uniform on ``0..k-1`` to within 2^-53 per value, and four
+    times cheaper than ``rng.integers`` in compiled code."""
+    return np.int64(rng.random() * k)

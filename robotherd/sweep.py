@@ -80,7 +80,7 @@ from pathlib import Path
 from robotherd import cli, files
 from robotherd.files import atomic_write
 from robotherd.study import REPORTED, figure_png, report_markdown
-from robotherd.tabular import ALGORITHMS, EPSILON_DECAYS, MODELS, TrainConfig
+from robotherd.tabular import ALGORITHMS, DYNAMICS, EPSILON_DECAYS, TrainConfig
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
 __all__ = ["CSV_COLUMNS", "PRESETS", "TRAIN", "Job", "Sweep", "SweepOutcome", "main", "parse_set", "preset",
@@ -192,7 +192,7 @@ CSV_COLUMNS = ["job", *[n for n in _JOB_FIELDS if n != "test_n"][:3], "test_n",
 def _parse_value(key: str, text: str):
     kind = _KINDS[key]
     if kind is str:
-        choices = {"algo": ALGORITHMS, "epsilon_decay": EPSILON_DECAYS, "model": MODELS}[key]
+        choices = {"algo": ALGORITHMS, "epsilon_decay": EPSILON_DECAYS, "model": DYNAMICS}[key]
         if text not in choices:
             raise ValueError(f"--set {key}: {text!r} is not one of {', '.join(choices)}")
         return text

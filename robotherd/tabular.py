@@ -56,33 +56,46 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
-from robotherd.files import atomic_file
+from robotherd.files import NPZ_READ_ERRORS, atomic_savez
+from robotherd.sampling import uniform_int
 from robotherd.swarm import mean_field_step_inplace, repel
-from robotherd.task import HerdingTask
+from robotherd.task import HerdingTask, counts_terminal, level, squared_error
 
 __all__ = [
     "ALGORITHMS",
+    "DYNAMICS",
     "EPSILON_DECAYS",
-    "MODELS",
+    "LearningRule",
+    "TaskArrays",
     "TrainConfig",
     "TrainProgress",
     "TrainResult",
     "TrainState",
+    "action_options",
     "checkpoint_path",
+    "choose_action",
+    "epsilon_greedy",
+    "greedy_action",
     "load_checkpoint",
+    "observe_counts",
+    "observe_fractions",
     "save_checkpoint",
     "state_index",
+    "state_row",
     "table_shape",
+    "task_arrays",
     "train",
 ]
 
 ALGORITHMS = ("sarsa", "qlearning")
 EPSILON_DECAYS = ("none", "linear", "exponential")
-MODELS = ("dtmc", "meanfield")
+DYNAMICS = ("dtmc", "meanfield")
+"""The dynamics a policy can be trained on (``TrainConfig.model``): the count chain or its mean-field model."""
 MEANFIELD_HALF_TOLERANCE = 1e-9
 """A mean-field ``D S_v`` within this of a half ``k + 1/2`` rounds up, as the exact value at the half does."""
 _INDEX_TABLE_N = 1 << 16
@@ -134,8 +147,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo is {self.algo!r}; choose one of {', '.join(ALGORITHMS)}")
-        if self.model not in MODELS:
-            raise ValueError(f"model is {self.model!r}; choose one of {', '.join(MODELS)}")
+        if self.model not in DYNAMICS:
+            raise ValueError(f"model is {self.model!r}; choose one of {', '.join(DYNAMICS)}")
         for name in ("alpha", "gamma", "epsilon"):
             value = getattr(self, name)
             if not _is_number(value) or not 0 <= value <= 1:
@@ -255,177 +268,122 @@ def _check_table_size(task: HerdingTask) -> int:
 
 
 def state_index(f, leader: int, D: int, m: int | None = None) -> int:
-    """Row of the flat ``(n_states, A)`` table for discretized fractions ``f`` (length M) and the leader vertex.
-
-    ``(sum_v f_v (D+1)^(M-1-v)) * M + leader``: the C-order flattening of the ``(D+1,)*M + (M,)`` state axes.
-    """
+    """Row of the flat ``(n_states, A)`` table for discretized fractions ``f`` (length M) and the leader vertex
+    (:func:`state_row`, checked)."""
     f = np.asarray(f, dtype=np.int64)
     m = f.shape[0] if m is None else m
     if f.shape != (m,) or np.any(f < 0) or np.any(f > D) or not 0 <= leader < m:
         raise ValueError(f"state ({f.tolist()}, leader {leader}) is outside 0..{D} per vertex, leader 0..{m - 1}")
-    return int(_f_index_of(f, D)) * m + int(leader)
+    return int(state_row(f, int(leader), int(D)))
 
 
 # ---------------------------------------------------------------- compiled kernels
 
 
-@numba.njit(cache=True)
-def _f_index_of(f, D):
+@numba.njit(cache=True, inline="always")
+def state_row(levels, leader, D):
+    """The row of the flat table for the discretized fractions ``levels`` (``F``, length M) and the leader:
+    ``(sum_v F_v (D+1)^(M-1-v)) * M + leader``, the C-order flattening of the ``(D+1,)*M + (M,)`` state axes.
+    Every row index in robotherd is computed here."""
     index = 0
-    for v in range(f.shape[0]):
-        index = index * (D + 1) + f[v]
-    return index
+    for v in range(levels.shape[0]):
+        index = index * (D + 1) + levels[v]
+    return index * levels.shape[0] + leader
 
 
-@numba.njit(cache=True)
-def _f_index(counts, D, n):
-    """Index of ``F = (2 D n_v + N) // (2 N)`` (round half up, in integers, as HerdingTask.discretize)."""
-    index = 0
-    for v in range(counts.shape[0]):
-        index = index * (D + 1) + (2 * D * counts[v] + n) // (2 * n)
-    return index
+class TaskArrays(NamedTuple):
+    """A task as the compiled kernels take it (:func:`task_arrays`).
 
-
-@numba.njit(cache=True)
-def _sq_error(counts, n, target_fractions):
-    """``sum_v (n_v / N - T_v)^2``, summed in vertex order as ``numpy.mean`` does for a short vector."""
-    total = 0.0
-    for v in range(counts.shape[0]):
-        d = counts[v] / n - target_fractions[v]
-        total += d * d
-    return total
-
-
-@numba.njit(cache=True, inline="always")
-def _is_terminal(counts, sq_error, exact, target_counts, mu):
-    if exact:
-        for v in range(counts.shape[0]):
-            if counts[v] != target_counts[v]:
-                return False
-        return True
-    return sq_error / counts.shape[0] < mu
-
-
-@numba.njit(cache=True, inline="always")
-def _uniform_int(k, rng):
-    """``floor(k U)`` for one ``U = rng.random()``: uniform on ``0..k-1`` to within 2^-53 per value, and four
-    times cheaper than ``rng.integers`` in compiled code."""
-    return np.int64(rng.random() * k)
-
-
-@numba.njit(cache=True, inline="always")
-def _td_update(q, s, a, target, alpha):
-    q[s, a] += alpha * (target - q[s, a])
-
-
-@numba.njit(cache=True, inline="always")
-def _row_max(q, s, options, n_options):
-    """``(max, first index of the max, number of ties, bit mask of the tied actions)`` of row ``s`` of ``q`` over
-    the available actions ``options[:n_options]`` (increasing; the leader's ``A_v``, see :func:`action_options`)."""
-    first = options[0]
-    best = q[s, first]
-    for i in range(1, n_options):
-        b = options[i]
-        value = q[s, b]
-        if value > best:
-            best = value
-            first = b
-    ties = 0
-    mask = 0
-    for i in range(n_options):
-        b = options[i]
-        tied = q[s, b] == best
-        ties += tied
-        mask |= np.int64(tied) << b
-    return best, first, ties, mask
-
-
-@numba.njit(cache=True, inline="always")
-def _choose(x, epsilon, options, n_options, first, ties, mask):
-    """Epsilon-greedy action among the available ``options[:n_options]`` from the row's :func:`_row_max` and one
-    uniform ``x`` (drawn when epsilon > 0 or there is a tie, else unused).
-
-    ``x < epsilon`` explores with the ``floor(n_options x / epsilon)``-th available action; otherwise the greedy
-    one, a tie broken by the ``floor(ties (x - epsilon) / (1 - epsilon))``-th tied action. Given its branch each
-    scaled ``x`` is uniform on [0, 1), so the law is the usual one (to within 2^-53 per value) and one uniform
-    serves both choices.
+    Attributes:
+        initial: ``(M,)`` int64, the start counts.
+        n: N.
+        exact, target_counts, target_fractions, mu: the terminal set (:func:`robotherd.task.counts_terminal`;
+            ``target_counts`` zeros when not exact).
+        D: discretization levels.
+        move, stay: the graph's action table and Stay's index.
+        repulsion: :attr:`robotherd.graph.EdgeRates.kernel`.
+        beta: ``(M, K)`` repulsion rates per neighbour slot (the mean-field step).
+        options, n_options: the leader's available actions per vertex (:func:`action_options`).
+        level_table: ``(N+1,)`` int64, ``F`` of each count 0..N (:func:`robotherd.task.level`), empty above
+            2^16 followers (then computed per step).
+        sq_table: ``(M, N+1)``, ``(c/N - T_v)^2`` per vertex and count (empty with ``level_table``).
     """
-    if x < epsilon:
-        return options[min(np.int64(x / epsilon * n_options), n_options - 1)]
-    if ties == 1:
-        return first
-    pick = min(np.int64((x - epsilon) / (1.0 - epsilon) * ties), ties - 1)
-    for i in range(n_options):
-        b = options[i]
-        if (mask >> b) & 1:
-            if pick == 0:
-                return b
-            pick -= 1
-    return first
+
+    initial: np.ndarray
+    n: int
+    exact: bool
+    target_counts: np.ndarray
+    target_fractions: np.ndarray
+    mu: float
+    D: int
+    move: np.ndarray
+    stay: int
+    repulsion: tuple
+    beta: np.ndarray
+    options: np.ndarray
+    n_options: np.ndarray
+    level_table: np.ndarray
+    sq_table: np.ndarray
 
 
-@numba.njit(cache=True, inline="always")
-def choose_action(q, s, options, n_options, epsilon, rng):
-    """Epsilon-greedy action at row ``s`` of the flat table among the available ``options[:n_options]``: the
-    rule of the trainer (:func:`_row_max` then :func:`_choose`, one uniform when epsilon > 0 or tied)."""
-    _, first, ties, mask = _row_max(q, s, options, n_options)
-    x = rng.random() if epsilon > 0.0 or ties > 1 else 1.0
-    return _choose(x, epsilon, options, n_options, first, ties, mask)
-
-
-def action_options(graph) -> tuple[np.ndarray, np.ndarray]:
-    """``(options, n_options)``: ``options[v, :n_options[v]]`` are the actions available at ``v``
-    (:attr:`robotherd.graph.Graph.valid`, the paper's ``A_v``) in increasing order, padded -1; int64."""
-    valid = graph.valid
-    options = np.full(valid.shape, -1, dtype=np.int64)
-    n_options = valid.sum(axis=1).astype(np.int64)
-    for v in range(valid.shape[0]):
-        options[v, : n_options[v]] = np.flatnonzero(valid[v])
-    return options, n_options
-
-
-@numba.njit(cache=True, inline="always")
-def _observe_counts(counts, n, D, f_table, sq_table, target_fractions):
-    """``(F index, sum_v (n_v/N - T_v)^2)`` of ``counts``: from per-vertex tables when N is small, else the same
-    quantities in arithmetic (bit-identical: the tables hold these very expressions)."""
-    m = counts.shape[0]
-    index = 0
-    sq = 0.0
-    if f_table.shape[1] > 0:
+@numba.njit(cache=True)
+def _lookup_tables(m, n, D, target_fractions):
+    """``F(c)`` for c in 0..N and ``(c/N - T_v)^2`` per vertex (the very expressions of the per-step code)."""
+    level_table = np.empty(n + 1, dtype=np.int64)
+    sq_table = np.empty((m, n + 1), dtype=np.float64)
+    for c in range(n + 1):
+        level_table[c] = level(c, n, D)
         for v in range(m):
-            c = counts[v]
-            index += f_table[v, c]
-            sq += sq_table[v, c]
-        return index, sq
-    den = 2 * n
-    inv = 1.0 / den
-    for v in range(m):
-        c = counts[v]
-        num = 2 * D * c + n
-        f = np.int64(num * inv)  # floor(num / den) to within one; corrected exactly in integers
-        if f * den > num:
-            f -= 1
-        elif (f + 1) * den <= num:
-            f += 1
-        index = index * (D + 1) + f
-        d = c / n - target_fractions[v]
-        sq += d * d
-    return index, sq
+            d = c / n - target_fractions[v]
+            sq_table[v, c] = d * d
+    return level_table, sq_table
+
+
+def task_arrays(task: HerdingTask, tables: bool = True) -> TaskArrays:
+    """``task`` as :class:`TaskArrays`; ``tables=False`` (or N > 2^16) leaves the per-count lookup tables empty."""
+    m, n = task.n_vertices, task.n_agents
+    target_fractions = task.target_fractions.astype(np.float64)
+    if tables and n <= _INDEX_TABLE_N:
+        level_table, sq_table = _lookup_tables(m, n, int(task.D), target_fractions)
+    else:
+        level_table, sq_table = np.zeros(0, np.int64), np.zeros((m, 0))
+    options, n_options = action_options(task.graph)
+    return TaskArrays(task.initial_counts.astype(np.int64), int(n), bool(task.exact),
+                      task.kernel_target_counts.astype(np.int64), target_fractions, float(task.mu), int(task.D),
+                      task.graph.move, int(task.graph.stay), task.rates.kernel, task.rates.beta, options, n_options,
+                      level_table, sq_table)
 
 
 @numba.njit(cache=True, inline="always")
-def _observe_fractions(fractions, D, target_fractions):
-    """``(F index, sum_v (S_v - T_v)^2)`` of mean-field fractions, ``F_v = floor(D S_v + 1/2 + tol)`` in 0..D."""
-    index = 0
+def observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels):
+    """Write ``F`` of ``counts`` into ``levels`` and return ``sum_v (n_v/N - T_v)^2``, from the lookup tables of
+    :class:`TaskArrays` when they are not empty, else by :func:`robotherd.task.level` and
+    :func:`robotherd.task.squared_error` (bit-identical: the tables hold these very expressions). (The arrays
+    come one by one, not as the tuple: taking them out of it on every step costs a third of the trainer's speed.)"""
+    if level_table.shape[0] > 0:
+        sq = 0.0
+        for v in range(counts.shape[0]):
+            c = counts[v]
+            levels[v] = level_table[c]
+            sq += sq_table[v, c]
+        return sq
+    for v in range(counts.shape[0]):
+        levels[v] = level(counts[v], n, D)
+    return squared_error(counts, n, target_fractions)
+
+
+@numba.njit(cache=True, inline="always")
+def observe_fractions(fractions, D, target_fractions, levels):
+    """Mean-field observation: ``levels[v] = F_v = floor(D S_v + 1/2 + tol)`` clipped to 0..D
+    (:data:`MEANFIELD_HALF_TOLERANCE`); returns ``sum_v (S_v - T_v)^2``."""
     sq = 0.0
     for v in range(fractions.shape[0]):
         x = fractions[v]
         f = np.int64(np.floor(D * x + (0.5 + MEANFIELD_HALF_TOLERANCE)))
-        f = min(max(f, 0), D)
-        index = index * (D + 1) + f
+        levels[v] = min(max(f, 0), D)
         d = x - target_fractions[v]
         sq += d * d
-    return index, sq
+    return sq
 
 
 @numba.njit(cache=True, inline="always")
@@ -440,96 +398,215 @@ def _fractions_terminal(fractions, n, sq, exact, target_counts, mu):
     return sq / fractions.shape[0] < mu
 
 
-@numba.njit(cache=True)
-def _train_chunk(q, sarsa, meanfield, alpha, gamma, epsilons, first, step_budget, max_iterations, initial, exact,
-                 target_counts, target_fractions, mu, D, move, stay, repulsion, options, n_options, beta, f_table,
-                 sq_table, rng, lengths):
-    """Run episodes ``first, first+1, ...`` until all are done or ``step_budget`` steps were spent (checked
-    between episodes only); returns ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length.
+@numba.njit(cache=True, inline="always")
+def _td_update(q, s, a, target, alpha):
+    q[s, a] += alpha * (target - q[s, a])
 
-    ``meanfield`` selects the mean-field dynamics on fractions instead of the sampled chain on counts. Actions
-    are chosen, and Q-learning's max taken, among the leader's available ``options[v, :n_options[v]]`` only."""
-    m = initial.shape[0]
-    neighbours = repulsion[0]
-    n = 0
+
+@numba.njit(cache=True, inline="always")
+def _row_max(q, s, options, v, n):
+    """``(max, first index of the max, number of ties, bit mask of the tied actions)`` of row ``s`` of ``q`` over
+    the actions ``options[v, :n]`` (increasing; the leader's ``A_v`` at vertex v, see :func:`action_options`).
+    (The 2-D table and the vertex, not a row view of it: a view per step costs a fifth of the trainer's speed.)"""
+    first = options[v, 0]
+    best = q[s, first]
+    for i in range(1, n):
+        b = options[v, i]
+        value = q[s, b]
+        if value > best:
+            best = value
+            first = b
+    ties = 0
+    mask = 0
+    for i in range(n):
+        b = options[v, i]
+        tied = q[s, b] == best
+        ties += tied
+        mask |= np.int64(tied) << b
+    return best, first, ties, mask
+
+
+@numba.njit(cache=True, inline="always")
+def _choose(x, epsilon, options, v, n, first, ties, mask):
+    """Epsilon-greedy action among the available ``options[v, :n]`` from the row's :func:`_row_max` and one
+    uniform ``x`` (drawn when epsilon > 0 or there is a tie, else unused).
+
+    ``x < epsilon`` explores with the ``floor(n x / epsilon)``-th available action; otherwise the greedy
+    one, a tie broken by the ``floor(ties (x - epsilon) / (1 - epsilon))``-th tied action. Given its branch each
+    scaled ``x`` is uniform on [0, 1), so the law is the usual one (to within 2^-53 per value) and one uniform
+    serves both choices.
+    """
+    if x < epsilon:
+        return options[v, min(np.int64(x / epsilon * n), n - 1)]
+    if ties == 1:
+        return first
+    pick = min(np.int64((x - epsilon) / (1.0 - epsilon) * ties), ties - 1)
+    for i in range(n):
+        b = options[v, i]
+        if (mask >> b) & 1:
+            if pick == 0:
+                return b
+            pick -= 1
+    return first
+
+
+@numba.njit(cache=True, inline="always")
+def _draw(epsilon, ties, rng):
+    """The one uniform of a choice: drawn when epsilon > 0 or the greedy action is tied, else 1 (unused)."""
+    return rng.random() if epsilon > 0.0 or ties > 1 else 1.0
+
+
+@numba.njit(cache=True)
+def epsilon_greedy(q, s, options, v, n, epsilon, rng):
+    """``(action, explored)``: the epsilon-greedy action at row ``s`` of the flat table among the available
+    ``options[v, :n]`` (:func:`action_options`) by the trainer's rule (:func:`_row_max` then :func:`_choose`, one uniform when
+    epsilon > 0 or tied), and whether it was the exploring branch. Callable from Python with a
+    ``numpy.random.Generator``, which it advances as the compiled trainer and evaluator do."""
+    _, first, ties, mask = _row_max(q, s, options, v, n)
+    x = _draw(epsilon, ties, rng)
+    return _choose(x, epsilon, options, v, n, first, ties, mask), x < epsilon
+
+
+@numba.njit(cache=True, inline="always")
+def choose_action(q, s, options, v, n, epsilon, rng):
+    """The action of :func:`epsilon_greedy`, inlined into compiled loops."""
+    _, first, ties, mask = _row_max(q, s, options, v, n)
+    return _choose(_draw(epsilon, ties, rng), epsilon, options, v, n, first, ties, mask)
+
+
+@numba.njit(cache=True)
+def greedy_action(q, s, options, v, n):
+    """The first (lowest) greedy action at row ``s`` among ``options[v, :n]``: no randomness."""
+    return _row_max(q, s, options, v, n)[1]
+
+
+def action_options(graph) -> tuple[np.ndarray, np.ndarray]:
+    """``(options, n_options)``: ``options[v, :n_options[v]]`` are the actions available at ``v``
+    (:attr:`robotherd.graph.Graph.valid`, the paper's ``A_v``) in increasing order, padded -1; int64."""
+    valid = graph.valid
+    options = np.full(valid.shape, -1, dtype=np.int64)
+    n_options = valid.sum(axis=1).astype(np.int64)
+    for v in range(valid.shape[0]):
+        options[v, : n_options[v]] = np.flatnonzero(valid[v])
+    return options, n_options
+
+
+class LearningRule(NamedTuple):
+    """The TD rule as the compiled kernels take it: ``sarsa`` (else Q-learning), ``alpha``, ``gamma`` and the
+    iterations per episode at most."""
+
+    sarsa: bool
+    alpha: float
+    gamma: float
+    max_iterations: int
+
+
+@numba.njit(cache=True, inline="always")
+def _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, reward, s2, done, options, v, n, epsilon, k, rng):
+    """The TD update of ``Q(s, a)`` after the ``k``-th step, which gave ``reward`` and led to row ``s2`` (terminal
+    when ``done``), and the next action among the available ``options[v, :n]``; returns it, or -1 when the episode
+    is over. SARSA draws the next action first and bootstraps from it; Q-learning bootstraps from the max and then
+    draws from the updated row (module docstring)."""
+    if done:
+        _td_update(q, s, a, reward, alpha)
+        return -1
+    best, first, ties, mask = _row_max(q, s2, options, v, n)
+    if sarsa:
+        a2 = _choose(_draw(epsilon, ties, rng), epsilon, options, v, n, first, ties, mask)
+        _td_update(q, s, a, reward + gamma * q[s2, a2], alpha)
+        return -1 if k >= max_iterations else a2
+    _td_update(q, s, a, reward + gamma * best, alpha)
+    if k >= max_iterations:
+        return -1
+    if s2 == s:  # the update changed the row the next action is chosen from
+        best, first, ties, mask = _row_max(q, s2, options, v, n)
+    return _choose(_draw(epsilon, ties, rng), epsilon, options, v, n, first, ties, mask)
+
+
+@numba.njit(cache=True, inline="always")
+def _dtmc_episode(q, rule, task, epsilon, counts, levels, rng):
+    """One episode on the count chain from the task's start (leader uniform); returns its length (0 when the
+    start is terminal). Only a Stay changes the counts, hence F, the reward and termination."""
+    m = counts.shape[0]
+    D, stay, move, options, n_options = task.D, task.stay, task.move, task.options, task.n_options
+    exact, target_counts, mu, repulsion = task.exact, task.target_counts, task.mu, task.repulsion
+    n, level_table, sq_table, target_fractions = task.n, task.level_table, task.sq_table, task.target_fractions
+    sarsa, alpha, gamma, max_iterations = rule
+    leader = uniform_int(m, rng)
+    counts[:] = task.initial
+    sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
+    if counts_terminal(counts, sq, exact, target_counts, mu):
+        return 0
+    s = state_row(levels, leader, D)
+    a = choose_action(q, s, options, leader, n_options[leader], epsilon, rng)
+    k = 0
+    while a >= 0:
+        done = False
+        if a == stay:
+            repel(counts, leader, repulsion, rng)
+            sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
+            done = counts_terminal(counts, sq, exact, target_counts, mu)
+        else:
+            leader = move[leader, a]
+        k += 1
+        s2 = state_row(levels, leader, D)
+        a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -sq, s2, done, options, leader,
+                     n_options[leader], epsilon, k, rng)
+        s = s2
+    return k
+
+
+@numba.njit(cache=True, inline="always")
+def _meanfield_episode(q, rule, task, epsilon, fractions, levels, rng):
+    """One episode on the mean-field model (module docstring) from the task's start fractions; returns its
+    length. Only a Stay changes the fractions."""
+    m = fractions.shape[0]
+    D, stay, move, options, n_options = task.D, task.stay, task.move, task.options, task.n_options
+    exact, target_counts, mu, n, target_fractions = task.exact, task.target_counts, task.mu, task.n, \
+        task.target_fractions
+    neighbours, beta = task.repulsion[0], task.beta
+    sarsa, alpha, gamma, max_iterations = rule
+    leader = uniform_int(m, rng)
     for v in range(m):
-        n += initial[v]
+        fractions[v] = task.initial[v] / n
+    sq = observe_fractions(fractions, D, target_fractions, levels)
+    if _fractions_terminal(fractions, n, sq, exact, target_counts, mu):
+        return 0
+    s = state_row(levels, leader, D)
+    a = choose_action(q, s, options, leader, n_options[leader], epsilon, rng)
+    k = 0
+    while a >= 0:
+        done = False
+        if a == stay:
+            mean_field_step_inplace(fractions, leader, a, move, stay, neighbours, beta)
+            sq = observe_fractions(fractions, D, target_fractions, levels)
+            done = _fractions_terminal(fractions, n, sq, exact, target_counts, mu)
+        else:
+            leader = move[leader, a]
+        k += 1
+        s2 = state_row(levels, leader, D)
+        a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -sq, s2, done, options, leader,
+                     n_options[leader], epsilon, k, rng)
+        s = s2
+    return k
+
+
+@numba.njit(cache=True)
+def _train_chunk(q, rule, task, meanfield, epsilons, first, step_budget, rng, lengths):
+    """Run episodes ``first, first+1, ...`` (on the mean-field model when ``meanfield``, else the count chain)
+    until all are done or ``step_budget`` steps were spent (checked between episodes only); returns
+    ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length."""
+    m = task.initial.shape[0]
     counts = np.empty(m, dtype=np.int64)
     fractions = np.empty(m, dtype=np.float64)
-    initial_fractions = np.empty(m, dtype=np.float64)
-    for v in range(m):
-        initial_fractions[v] = initial[v] / n
-    if meanfield:
-        f_start, sq_start = _observe_fractions(initial_fractions, D, target_fractions)
-        done_start = _fractions_terminal(initial_fractions, n, sq_start, exact, target_counts, mu)
-    else:
-        counts[:] = initial
-        f_start, sq_start = _observe_counts(counts, n, D, f_table, sq_table, target_fractions)
-        done_start = _is_terminal(counts, sq_start, exact, target_counts, mu)
+    levels = np.empty(m, dtype=np.int64)
     steps = 0
     e = first
-    n_episodes = epsilons.shape[0]
-    while e < n_episodes and steps < step_budget:
-        epsilon = epsilons[e]
-        leader = _uniform_int(m, rng)
-        if done_start:
-            lengths[e] = 0
-            e += 1
-            continue
+    while e < epsilons.shape[0] and steps < step_budget:
         if meanfield:
-            fractions[:] = initial_fractions
+            k = _meanfield_episode(q, rule, task, epsilons[e], fractions, levels, rng)
         else:
-            counts[:] = initial
-        f_index = f_start
-        sq = sq_start
-        s = f_index * m + leader
-        a = choose_action(q, s, options[leader], n_options[leader], epsilon, rng)
-        k = 0
-        while True:
-            done = False
-            if a == stay:  # only a Stay changes the swarm, hence F, the reward and termination
-                if meanfield:
-                    mean_field_step_inplace(fractions, leader, a, move, stay, neighbours, beta)
-                    f_index, sq = _observe_fractions(fractions, D, target_fractions)
-                    done = _fractions_terminal(fractions, n, sq, exact, target_counts, mu)
-                else:
-                    repel(counts, leader, repulsion, rng)
-                    f_index, sq = _observe_counts(counts, n, D, f_table, sq_table, target_fractions)
-                    if exact:
-                        done = True
-                        for v in range(m):
-                            if counts[v] != target_counts[v]:
-                                done = False
-                                break
-                    else:
-                        done = sq / m < mu
-            else:
-                leader = move[leader, a]
-            reward = -sq
-            s2 = f_index * m + leader
-            k += 1
-            if done:
-                _td_update(q, s, a, reward, alpha)
-                break
-            here = options[leader]
-            n_here = n_options[leader]
-            best, first_best, ties, mask = _row_max(q, s2, here, n_here)
-            if sarsa:
-                x = rng.random() if epsilon > 0.0 or ties > 1 else 1.0
-                a2 = _choose(x, epsilon, here, n_here, first_best, ties, mask)
-                _td_update(q, s, a, reward + gamma * q[s2, a2], alpha)
-                if k >= max_iterations:
-                    break
-            else:
-                _td_update(q, s, a, reward + gamma * best, alpha)
-                if k >= max_iterations:
-                    break
-                if s2 == s:  # the update changed the row the next action is chosen from
-                    best, first_best, ties, mask = _row_max(q, s2, here, n_here)
-                x = rng.random() if epsilon > 0.0 or ties > 1 else 1.0
-                a2 = _choose(x, epsilon, here, n_here, first_best, ties, mask)
-            s = s2
-            a = a2
+            k = _dtmc_episode(q, rule, task, epsilons[e], counts, levels, rng)
         lengths[e] = k
         steps += k
         e += 1
@@ -537,41 +614,6 @@ def _train_chunk(q, sarsa, meanfield, alpha, gamma, epsilons, first, step_budget
 
 
 # ---------------------------------------------------------------- training driver
-
-
-def _kernel_args(task: HerdingTask):
-    target_counts = task.target_counts if task.target_counts is not None else np.zeros(task.n_vertices, np.int64)
-    return (task.initial_counts.astype(np.int64), bool(task.exact), target_counts.astype(np.int64),
-            task.target_fractions.astype(np.float64), float(task.mu), int(task.D), task.graph.move,
-            int(task.graph.stay), task.rates.kernel) + action_options(task.graph)
-
-
-@numba.njit(cache=True)
-def _index_tables(m, n, D, target_fractions):
-    """Per-vertex tables over counts 0..N: ``F(c) (D+1)^(M-1-v)`` and ``(c/N - T_v)^2``."""
-    f_table = np.empty((m, n + 1), dtype=np.int64)
-    sq_table = np.empty((m, n + 1), dtype=np.float64)
-    for v in range(m):
-        weight = 1
-        for _ in range(m - 1 - v):
-            weight *= D + 1
-        for c in range(n + 1):
-            f_table[v, c] = (2 * D * c + n) // (2 * n) * weight
-            d = c / n - target_fractions[v]
-            sq_table[v, c] = d * d
-    return f_table, sq_table
-
-
-def _train_args(task: HerdingTask, model: str):
-    """The task's arrays for :func:`_train_chunk`: :func:`_kernel_args` plus beta and the lookup tables."""
-    base = _kernel_args(task)
-    m, n = task.n_vertices, task.n_agents
-    if model == "dtmc" and n <= _INDEX_TABLE_N:
-        f_table, sq_table = _index_tables(m, n, int(task.D), task.target_fractions.astype(np.float64))
-    else:
-        f_table, sq_table = np.zeros((m, 0), np.int64), np.zeros((m, 0))
-    return base + (task.rates.beta, f_table, sq_table)
-
 
 def new_state(task: HerdingTask, config: TrainConfig) -> TrainState:
     """The state before the first episode: a zero table and a fresh generator seeded with ``config.seed``."""
@@ -620,16 +662,15 @@ def train(
     epsilons = config.epsilons()
     if task.graph.n_actions > 62:
         raise ValueError(f"the graph has {task.graph.n_actions} actions; the trainer handles at most 62")
-    args = _train_args(task, config.model)
-    sarsa = config.algo == "sarsa"
+    arrays = task_arrays(task, tables=config.model == "dtmc")
+    rule = LearningRule(config.algo == "sarsa", float(config.alpha), float(config.gamma), int(config.max_iterations))
     meanfield = config.model == "meanfield"
     episode, steps, seconds = state.episode, state.steps, state.seconds
     budget = 50_000
     finished = episode >= config.episodes
     while not finished:
         start = time.perf_counter()
-        episode, done = _train_chunk(q, sarsa, meanfield, float(config.alpha), float(config.gamma), epsilons, episode, budget,
-                                     config.max_iterations, *args, rng, lengths)
+        episode, done = _train_chunk(q, rule, arrays, meanfield, epsilons, episode, budget, rng, lengths)
         elapsed = time.perf_counter() - start
         steps += int(done)
         seconds += elapsed
@@ -654,12 +695,6 @@ def checkpoint_path(out: str | Path) -> Path:
     out = Path(out)
     stem = out.name[:-4] if out.name.endswith(".npz") else out.name
     return out.with_name(stem + ".checkpoint.npz")
-
-
-def atomic_savez(path: str | Path, **arrays) -> None:
-    """Write ``arrays`` to ``path`` as a compressed .npz, atomically (:mod:`robotherd.files`)."""
-    with atomic_file(path) as handle:
-        np.savez_compressed(handle, **arrays)
 
 
 def save_checkpoint(path: str | Path, state: TrainState, task: HerdingTask, config: TrainConfig) -> None:
@@ -690,7 +725,7 @@ def load_checkpoint(path: str | Path, task: HerdingTask, config: TrainConfig) ->
             meta = json.loads(str(data["metadata"]))
             q = np.array(data["q"], dtype=np.float64)
             lengths = np.array(data["lengths"], dtype=np.int64)
-    except Exception as error:  # noqa: BLE001 - any failure to read is one clear message
+    except (ValueError, *NPZ_READ_ERRORS) as error:
         raise ValueError(f"checkpoint {str(path)!r} is unreadable ({type(error).__name__}: {error})") from None
     if not isinstance(meta, dict) or meta.get("format") != _CHECKPOINT_FORMAT:
         raise ValueError(f"{str(path)!r} is not a robotherd training checkpoint")

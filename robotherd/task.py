@@ -11,6 +11,11 @@ With ``n_v`` followers at vertex ``v`` out of N:
 
 Start and target are given as fractions; each must be non-negative, of length M and sum to 1 within 1e-9. The
 start must be whole at N (``N S_v`` integers) and so must an exact target: nothing is silently rounded.
+
+The discretization, the squared error and the terminal test are written once, as compiled functions
+(:func:`level`, :func:`squared_error`, :func:`counts_terminal`): the methods of :class:`HerdingTask` call them and
+so do the compiled trainer and evaluator (:mod:`robotherd.tabular`, :mod:`robotherd.evaluate`) and the optimum's
+terminal set (:mod:`robotherd.optimal`).
 """
 
 from __future__ import annotations
@@ -18,15 +23,64 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from robotherd.graph import EdgeRates, Graph, grid
 
-__all__ = ["PAPER_INITIAL", "PAPER_TARGET", "HerdingTask", "check_fractions"]
+__all__ = ["PAPER_INITIAL", "PAPER_TARGET", "HerdingTask", "check_fractions", "counts_terminal", "level", "levels",
+           "squared_error", "terminal_rows"]
 
 PAPER_INITIAL = (0.4, 0.1, 0.1, 0.4)
 PAPER_TARGET = (0.1, 0.4, 0.4, 0.1)
 FRACTION_TOLERANCE = 1e-9
+
+
+@numba.njit(cache=True, inline="always")
+def level(count, n, D):
+    """``F = floor(D count / N + 1/2)`` (round half up), exactly, in integers: ``(2 D count + N) // (2 N)``."""
+    return (2 * D * count + n) // (2 * n)
+
+
+@numba.njit(cache=True)
+def levels(counts, n, D):
+    """:func:`level` of every vertex's count (int64 array)."""
+    out = np.empty(counts.shape[0], dtype=np.int64)
+    for v in range(counts.shape[0]):
+        out[v] = level(counts[v], n, D)
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def squared_error(counts, n, target_fractions):
+    """``sum_v (n_v / N - T_v)^2``, summed in vertex order (as ``numpy.sum`` does for a short vector)."""
+    total = 0.0
+    for v in range(counts.shape[0]):
+        d = counts[v] / n - target_fractions[v]
+        total += d * d
+    return total
+
+
+@numba.njit(cache=True, inline="always")
+def counts_terminal(counts, sq_error, exact, target_counts, mu):
+    """The terminal test: for an exact target ``n == N T``, else ``MSE = sq_error / M < mu`` with ``sq_error``
+    from :func:`squared_error`."""
+    if exact:
+        for v in range(counts.shape[0]):
+            if counts[v] != target_counts[v]:
+                return False
+        return True
+    return sq_error / counts.shape[0] < mu
+
+
+@numba.njit(cache=True)
+def terminal_rows(counts, n, target_fractions, exact, target_counts, mu):
+    """:func:`counts_terminal` of every row of ``counts`` (``(S, M)``); ``(S,)`` bool."""
+    out = np.empty(counts.shape[0], dtype=np.bool_)
+    for i in range(counts.shape[0]):
+        row = counts[i]
+        out[i] = counts_terminal(row, squared_error(row, n, target_fractions), exact, target_counts, mu)
+    return out
 
 
 def check_fractions(fractions, m: int, name: str) -> np.ndarray:
@@ -134,23 +188,39 @@ class HerdingTask:
     def fractions(self, counts: np.ndarray) -> np.ndarray:
         return np.asarray(counts) / self.n_agents
 
+    def squared_error(self, counts: np.ndarray) -> float:
+        """``sum_v (n_v / N - T_v)^2`` (:func:`squared_error`)."""
+        return float(squared_error(np.asarray(counts, dtype=np.int64), self.n_agents, self.target_fractions))
+
     def mse(self, counts: np.ndarray) -> float:
         """``mean_v (n_v / N - T_v)^2``."""
-        return float(np.mean((self.fractions(counts) - self.target_fractions) ** 2))
+        return self.squared_error(counts) / self.n_vertices
 
     def reward(self, counts: np.ndarray) -> float:
-        """``-sum_v (n_v / N - T_v)^2``."""
-        return float(-np.sum((self.fractions(counts) - self.target_fractions) ** 2))
+        """The paper's reward ``-sum_v (n_v / N - T_v)^2``."""
+        return -self.squared_error(counts)
+
+    @property
+    def kernel_target_counts(self) -> np.ndarray:
+        """The exact target counts, or zeros when the target is not exact (what the compiled test takes)."""
+        if self.target_counts is None:
+            return np.zeros(self.n_vertices, dtype=np.int64)
+        return self.target_counts
 
     def is_terminal(self, counts: np.ndarray) -> bool:
-        if self.target_counts is not None:
-            return bool(np.array_equal(counts, self.target_counts))
-        return self.mse(counts) < self.mu
+        """Whether ``counts`` are in the terminal set (:func:`counts_terminal`)."""
+        counts = np.asarray(counts, dtype=np.int64)
+        return bool(counts_terminal(counts, self.squared_error(counts), self.exact, self.kernel_target_counts,
+                                    float(self.mu)))
+
+    def terminal_mask(self, counts: np.ndarray) -> np.ndarray:
+        """:meth:`is_terminal` of every row of ``counts`` (``(S, M)``), compiled; ``(S,)`` bool."""
+        return terminal_rows(np.ascontiguousarray(counts, dtype=np.int64), self.n_agents, self.target_fractions,
+                             self.exact, self.kernel_target_counts, float(self.mu))
 
     def discretize(self, counts: np.ndarray) -> np.ndarray:
-        """``F_v = floor(D n_v / N + 1/2)``, exactly, in integers."""
-        counts = np.asarray(counts, dtype=np.int64)
-        return (2 * self.D * counts + self.n_agents) // (2 * self.n_agents)
+        """``F_v = floor(D n_v / N + 1/2)``, exactly, in integers (:func:`level`)."""
+        return levels(np.asarray(counts, dtype=np.int64), self.n_agents, self.D)
 
     def observe(self, counts: np.ndarray, leader: int) -> np.ndarray:
         """The state ``(F_0, ..., F_{M-1}, leader)`` as int64."""

@@ -25,7 +25,7 @@ from pathlib import Path
 from robotherd import cli, files
 from robotherd.graph import grid
 from robotherd.policy import save_policy
-from robotherd.tabular import (ALGORITHMS, EPSILON_DECAYS, MODELS, TrainConfig, TrainProgress, checkpoint_path,
+from robotherd.tabular import (ALGORITHMS, DYNAMICS, EPSILON_DECAYS, TrainConfig, TrainProgress, checkpoint_path,
                                load_checkpoint, save_checkpoint, train)
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
@@ -45,7 +45,7 @@ def _parser() -> cli.ArgumentParser:
                "that cannot be written after training exits with 74 and is kept as the checkpoint.",
     )
     p.add_argument("--algo", choices=ALGORITHMS, required=True, help="the TD update rule")
-    p.add_argument("--model", choices=MODELS, default=_DEFAULTS.model,
+    p.add_argument("--model", choices=DYNAMICS, default=_DEFAULTS.model,
                    help="dynamics to train on: dtmc, the count-based chain with sampled repulsion, or meanfield, "
                         "its deterministic mean-field limit (paper eq. 6) on the fractions")
     p.add_argument("--agents", type=cli.positive_int, default=100, metavar="N", help="number of followers N")

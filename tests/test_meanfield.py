@@ -7,7 +7,7 @@ from robotherd.evaluate import evaluate
 from robotherd.graph import grid
 from robotherd.policy import Policy
 from robotherd.swarm import mean_field_step, mean_field_step_inplace
-from robotherd.tabular import TrainConfig, _observe_fractions, train
+from robotherd.tabular import TrainConfig, observe_fractions, state_row, train
 from robotherd.task import HerdingTask
 
 
@@ -31,8 +31,10 @@ def test_compiled_step_equals_mean_field_step(graph, beta):
 def test_discretization_rounds_a_float_half_up():
     target = np.full(4, 0.25)
     # 0.35 * 10 is 3.4999999999999996 in floats; the real 3.5 rounds half up to 4, as on the DTMC
-    index, _ = _observe_fractions(np.array([0.35, 0.25, 0.25, 0.15]), 10, target)
-    assert index == ((4 * 11 + 3) * 11 + 3) * 11 + 2
+    levels = np.empty(4, dtype=np.int64)
+    observe_fractions(np.array([0.35, 0.25, 0.25, 0.15]), 10, target, levels)
+    assert levels.tolist() == [4, 3, 3, 2]
+    assert state_row(levels, 0, 10) == (((4 * 11 + 3) * 11 + 3) * 11 + 2) * 4
 
 
 def test_short_training_is_deterministic_and_evaluates_on_the_dtmc():

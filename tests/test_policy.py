@@ -5,7 +5,9 @@ import json
 import numpy as np
 import pytest
 
+from robotherd.evaluate import evaluate
 from robotherd.policy import POLICY_DIR, Policy, load_policy, save_policy, table_sha256
+from robotherd.swarm import step
 from robotherd.tabular import table_shape
 from robotherd.task import HerdingTask
 
@@ -160,3 +162,20 @@ def test_act_chooses_among_the_available_actions(task):
         policy.act([4, 1, 1, 4], 2, epsilon=0.5)
     with pytest.raises(ValueError):
         policy.act([4, 1, 1], 2)
+
+
+@pytest.mark.parametrize("epsilon", [0.0, 0.3])
+def test_act_draws_as_the_evaluator(task, epsilon):
+    # A table of ties and random values: Policy.act (the testbed's choice) must pick the same actions from the same
+    # uniforms as the compiled evaluator, so a Python loop of act + swarm.step retraces its runs exactly.
+    q = np.round(np.random.default_rng(1).random(table_shape(task)), 1)
+    policy = Policy(q, task)
+    for seed in range(5):
+        [iterations] = evaluate(policy, runs=1, max_iterations=60, seed=seed, epsilon=epsilon).iterations
+        rng = np.random.default_rng(seed)
+        counts, leader, k = task.initial_counts, int(rng.random() * task.n_vertices), 0
+        while not task.is_terminal(counts) and k < 60:
+            action, _ = policy.act(counts, leader, rng, epsilon)
+            counts, leader = step(counts, leader, action, task.graph, task.rates, rng)
+            k += 1
+        assert k == iterations
