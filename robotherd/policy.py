@@ -30,9 +30,8 @@ from pathlib import Path
 import numpy as np
 
 import robotherd
-from robotherd.files import package_data
+from robotherd.files import NPZ_READ_ERRORS, atomic_savez, package_data
 from robotherd.graph import from_adjacency, grid
-from robotherd.files import NPZ_READ_ERRORS, atomic_savez
 from robotherd.tabular import action_options, epsilon_greedy, greedy_action, state_row, table_shape
 from robotherd.task import HerdingTask, levels
 
