@@ -5,11 +5,12 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import gymnasium as gym
+import numba
 import numpy as np
 from gymnasium import spaces
 
-from robotherd import swarm
 from robotherd.graph import Graph, grid
+from robotherd.swarm import step_inplace
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
 __all__ = ["HerdingEnv"]
@@ -17,6 +18,38 @@ __all__ = ["HerdingEnv"]
 _FRAME_SIZE = (640, 360)
 _RED = (214, 39, 40)
 _BLUE = (31, 119, 180)
+
+
+@numba.njit(cache=True)
+def _step(counts, leader, action, move, stay, repulsion, rng, D, target_fractions, exact, target_counts, mu):
+    """One step on ``counts`` (in place) with everything the env returns, in one compiled call: the observation
+    ``(F_0..F_{M-1}, leader)``, the new leader, ``sum_v (n_v/N - T_v)^2`` and whether the counts are terminal."""
+    leader = step_inplace(counts, leader, action, move, stay, repulsion, rng)
+    m = counts.shape[0]
+    n = 0
+    for v in range(m):
+        n += counts[v]
+    observation = np.empty(m + 1, dtype=np.int64)
+    squared = 0.0
+    terminal = exact
+    for v in range(m):
+        observation[v] = (2 * D * counts[v] + n) // (2 * n)  # HerdingTask.discretize
+        d = counts[v] / n - target_fractions[v]
+        squared += d * d
+        if exact and counts[v] != target_counts[v]:
+            terminal = False
+    observation[m] = leader
+    if not exact:
+        terminal = squared / m < mu
+    return observation, leader, squared, terminal
+
+
+def _option(name: str, value, check):
+    """``check(value)``, with any failure (a wrong type included) as a ``ValueError`` naming the reset option."""
+    try:
+        return check(value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"reset option {name}={value!r}: {error}") from None
 
 
 class HerdingEnv(gym.Env):
@@ -40,11 +73,15 @@ class HerdingEnv(gym.Env):
 
     A general graph has ``Edge0..Edge{K-1}`` (move along the k-th out-edge, if any) and ``Stay`` last.
 
-    Every action is accepted; one that has no edge at the leader's vertex (a move off the grid) leaves the leader
-    in place and moves no follower. The actions that do exist there, the paper's action set ``A_v``
+    An action is an integer (a Python ``int``, a numpy integer or a 0-d integer array; not a ``bool``). Every
+    action is accepted; one that has no edge at the leader's vertex (a move off the grid) leaves the leader in
+    place and moves no follower. The actions that do exist there, the paper's action set ``A_v``
     (:attr:`robotherd.graph.Graph.valid`; at the corner 0 of the 2x2 grid Right, Down and Stay), are given as
     ``info["action_mask"]``, Gymnasium's convention: ``env.action_space.sample(mask=info["action_mask"])`` draws
-    one of them.
+    one of them; :meth:`action_masks` gives the same as booleans, the convention of sb3-contrib's
+    ``MaskablePPO`` (its ``predict`` needs ``action_masks=env.action_masks()``, else it may pick any action). With
+    ``mask_noops=True`` the mask also drops Stay in an empty cell, the one available action that changes nothing
+    (a learner then never wastes a step on it); the default keeps the paper's ``A_v``.
 
     ## Observation space
 
@@ -84,6 +121,7 @@ class HerdingEnv(gym.Env):
     | ``D`` | 10 | discretization levels (>= 1) |
     | ``mu`` | 0.0025 | MSE threshold (> 0) |
     | ``exact`` | False | terminate on the exact target counts instead (must be whole at N) |
+    | ``mask_noops`` | False | the action mask also drops Stay at a vertex without followers |
     | ``render_mode`` | None | ``"ansi"`` (counts per cell as text) or ``"rgb_array"`` (cells, leader, bars) |
 
     ## Info
@@ -97,6 +135,8 @@ class HerdingEnv(gym.Env):
     | ``mse`` | ``mean_v (n_v/N - T_v)^2`` |
     | ``leader`` | the leader's vertex |
     | ``action_mask`` | np.int8 (A,): 1 where the action is available at the leader's vertex (``A_v``), else 0 |
+
+    Bad arguments, actions and reset options raise ``ValueError`` naming the value.
     """
 
     metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
@@ -112,6 +152,7 @@ class HerdingEnv(gym.Env):
         mu: float = 0.0025,
         exact: bool = False,
         render_mode: str | None = None,
+        mask_noops: bool = False,
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode is {render_mode!r}; allowed: None, 'ansi', 'rgb_array'")
@@ -121,36 +162,65 @@ class HerdingEnv(gym.Env):
         m = self.task.n_vertices
         self.action_space = spaces.Discrete(self.task.graph.n_actions)
         self.observation_space = spaces.MultiDiscrete([D + 1] * m + [m])
+        self.mask_noops = bool(mask_noops)
         self.counts = self.task.initial_counts.copy()
         self.leader = 0
+        graph = self.task.graph
+        self._masks = graph.valid.astype(np.int8)  # A_v of every vertex
+        self._kernel_args = (graph.move, graph.stay, self.task.rates.kernel)
+        target = self.task.target_counts
+        self._target_args = (int(D), self.task.target_fractions, bool(exact),
+                             target if target is not None else np.zeros(m, dtype=np.int64), float(mu))
+        self._squared = self.task.mse(self.counts) * m  # sum_v (n_v/N - T_v)^2 of the current counts
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"reset options are {options!r}; give a dict with counts, fractions or leader")
         options = dict(options or {})
         unknown = set(options) - {"counts", "fractions", "leader"}
         if unknown:
-            raise ValueError(f"reset options {sorted(unknown)} are unknown; allowed: counts, fractions, leader")
+            raise ValueError(f"reset options {sorted(map(str, unknown))} are unknown; allowed: counts, fractions, "
+                             f"leader")
         if "counts" in options and "fractions" in options:
             raise ValueError("reset options give both counts and fractions; give one of them")
         if "counts" in options:
-            self.counts = self.task.check_counts(options["counts"])
+            counts = _option("counts", options["counts"], self.task.check_counts)
         elif "fractions" in options:
-            self.counts = self.task.counts_from_fractions(options["fractions"])
+            counts = _option("fractions", options["fractions"], self.task.counts_from_fractions)
         else:
-            self.counts = self.task.initial_counts.copy()
+            counts = self.task.initial_counts.copy()
         if "leader" in options:
-            self.leader = self.task.check_leader(options["leader"])
+            leader = _option("leader", options["leader"], self.task.check_leader)
         else:
-            self.leader = int(self.np_random.integers(self.task.n_vertices))
-        return self._observation(), self._info()
+            leader = int(self.np_random.integers(self.task.n_vertices))
+        self.counts, self.leader = counts, leader
+        self._squared = self.task.mse(counts) * self.task.n_vertices
+        return self.task.observe(counts, leader), self._info()
 
     def step(self, action):
-        if not self.action_space.contains(action):
+        if type(action) is not int:  # the common case first: a bool is not an int here
+            if isinstance(action, (bool, np.bool_)) or not (
+                    isinstance(action, (np.integer, np.ndarray)) and np.issubdtype(action.dtype, np.integer)
+                    and np.ndim(action) == 0):
+                raise ValueError(f"action is {action!r}; actions are integers 0..{self.action_space.n - 1}")
+            action = int(action)
+        if not 0 <= action < self.action_space.n:
             raise ValueError(f"action is {action!r}; actions are 0..{self.action_space.n - 1}")
-        self.counts, self.leader = swarm.step(self.counts, self.leader, int(action), self.task.graph,
-                                              self.task.rates, self.np_random)
-        return self._observation(), self.task.reward(self.counts), self.task.is_terminal(self.counts), False, \
-            self._info()
+        observation, self.leader, self._squared, terminated = _step(
+            self.counts, self.leader, action, *self._kernel_args, self.np_random, *self._target_args)
+        return observation, -self._squared, bool(terminated), False, self._info()
+
+    def action_masks(self) -> np.ndarray:
+        """The available actions at the leader's vertex as booleans, ``(A,)`` (sb3-contrib's ``MaskablePPO``
+        convention; the same as ``info["action_mask"]``)."""
+        return self._mask().astype(bool)
+
+    def _mask(self) -> np.ndarray:
+        mask = self._masks[self.leader].copy()
+        if self.mask_noops and self.counts[self.leader] == 0:
+            mask[self.task.graph.stay] = 0
+        return mask
 
     def render(self):
         if self.render_mode == "ansi":
@@ -159,16 +229,13 @@ class HerdingEnv(gym.Env):
             return self._render_frame()
         return None
 
-    def _observation(self) -> np.ndarray:
-        return self.task.observe(self.counts, self.leader)
-
     def _info(self) -> dict:
         return {
             "counts": self.counts.copy(),
-            "fractions": self.task.fractions(self.counts),
-            "mse": self.task.mse(self.counts),
+            "fractions": self.counts / self.task.n_agents,
+            "mse": self._squared / self.task.n_vertices,
             "leader": self.leader,
-            "action_mask": self.task.graph.valid[self.leader].astype(np.int8),
+            "action_mask": self._mask(),
         }
 
     def _cells(self) -> list[tuple[int, int]]:

@@ -129,3 +129,60 @@ def test_bad_reset_and_step():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="action is 5; actions are 0..4"):
         env.step(5)
+
+
+def test_action_masks_for_maskable_ppo_and_the_noop_option():
+    plain, noops = HerdingEnv(n_agents=10, exact=True), HerdingEnv(n_agents=10, exact=True, mask_noops=True)
+    for env in (plain, noops):
+        _, info = env.reset(seed=0, options={"counts": [0, 5, 5, 0], "leader": 0})  # an empty cell
+        assert env.action_masks().dtype == bool
+        np.testing.assert_array_equal(env.action_masks(), info["action_mask"].astype(bool))
+    np.testing.assert_array_equal(plain.action_masks(), [0, 1, 0, 1, 1])  # the paper's A_v: Stay stays
+    np.testing.assert_array_equal(noops.action_masks(), [0, 1, 0, 1, 0])  # Stay here changes nothing
+    _, _, _, _, info = noops.step(1)  # Right, to a cell with followers: Stay is back
+    np.testing.assert_array_equal(info["action_mask"], [1, 0, 0, 1, 1])
+    np.testing.assert_array_equal(noops.action_masks(), [1, 0, 0, 1, 1])
+
+
+@pytest.mark.parametrize("action", [True, np.bool_(False), 1.0, "1", np.array([1]), np.array(1.0), None, 5, -1])
+def test_bad_actions_are_value_errors(action):
+    env = HerdingEnv(n_agents=10)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action is"):
+        env.step(action)
+
+
+def test_numpy_integer_actions_are_accepted():
+    env = HerdingEnv(n_agents=10)
+    env.reset(seed=0, options={"leader": 0})
+    for action in (np.int64(1), np.array(3), np.uint8(4)):
+        env.step(action)
+    assert env.leader == 3
+
+
+@pytest.mark.parametrize("options, word", [
+    ({"counts": ["a", "b", "c", "d"]}, "counts"), ({"counts": "abcd"}, "counts"), ({"counts": [1, 2]}, "counts"),
+    ({"counts": None}, "counts"), ({"fractions": ["x"] * 4}, "fractions"), ({"fractions": 0.5}, "fractions"),
+    ({"leader": "1"}, "leader"), ({"leader": 1.5}, "leader"), ({"leader": True}, "leader"), ({"leader": 9}, "leader"),
+    ([1, 2], "dict"), ({"spam": 1}, "unknown"), ({"counts": [1, 4, 4, 1], "fractions": [.1, .4, .4, .1]}, "both"),
+])
+def test_every_bad_reset_option_is_a_value_error(options, word):
+    env = HerdingEnv(n_agents=10)
+    with pytest.raises(ValueError, match=word):
+        env.reset(seed=0, options=options)
+
+
+@pytest.mark.parametrize("kwargs", [dict(n_agents=50, mu=0.005), dict(n_agents=10, exact=True, D=20)])
+def test_the_compiled_step_agrees_with_the_task(kwargs):
+    env = HerdingEnv(**kwargs)
+    task = env.task
+    env.reset(seed=3)
+    for _ in range(400):
+        obs, reward, terminated, _, info = env.step(env.action_space.sample(mask=env.action_masks().astype(np.int8)))
+        counts = info["counts"]
+        np.testing.assert_array_equal(obs, task.observe(counts, info["leader"]))
+        assert reward == pytest.approx(task.reward(counts), abs=1e-15)
+        assert info["mse"] == pytest.approx(task.mse(counts), abs=1e-15)
+        assert terminated == task.is_terminal(counts)
+        if terminated:
+            env.reset()
