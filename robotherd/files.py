@@ -35,8 +35,6 @@ from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
-import numpy as np
-
 __all__ = ["FOLDERS_CREATED", "NPZ_READ_ERRORS", "WriteFailed", "atomic_file", "atomic_savez", "atomic_write",
            "check_folder", "check_output", "commit", "discard", "kept_path", "package_data", "remove_partials",
            "remove_stale", "temporary_beside", "write_kept"]
@@ -235,5 +233,7 @@ def package_data(folder: str) -> Path:
 
 def atomic_savez(path: str | Path, **arrays) -> None:
     """Write ``arrays`` to ``path`` as a compressed .npz (``numpy.savez_compressed``), atomically."""
+    import numpy as np  # here, not at the top: the commands import this module before their signal handlers
+
     with atomic_file(path) as handle:
         np.savez_compressed(handle, **arrays)
