@@ -31,7 +31,8 @@ import traceback
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
-from robotherd import files
+# Nothing heavy at the top: the package imports this module first when run as a program, to take the signals
+# before numpy & co. are imported. robotherd.files (which imports numpy) is imported where it is used.
 
 __all__ = ["EXIT_BUG", "EXIT_WRITE_FAILED", "ArgumentParser", "HelpFormatter", "Interrupted", "catch_interrupts",
            "deferred_interrupts", "fraction_list", "grid_shape", "interrupt_status", "non_negative_int",
@@ -62,7 +63,9 @@ def interrupt_status(signum: int) -> int:
 
 def _leave(signum: int, when: str) -> None:
     """Remove the partial files, write the one line and end the process now (no cleanup left to wait for)."""
-    files.remove_partials()
+    files = sys.modules.get("robotherd.files")  # not imported yet: no partial file either
+    if files is not None:
+        files.remove_partials()
     os.write(2, f"{_prog}: interrupted by {signal.Signals(signum).name}{when}\n".encode())
     os._exit(interrupt_status(signum))
 
@@ -125,6 +128,8 @@ def run(main: Callable[[Sequence[str] | None], int | None], prog: str, argv: Seq
     A ``main`` that reports an interruption itself returns ``interrupt_status(signal)``; otherwise this line is
     ``prog: interrupted by SIGINT``.
     """
+    from robotherd import files
+
     global _prog, _received, _armed
     _prog, _received = prog, None
     old = _take(_raise)
@@ -151,6 +156,8 @@ def run(main: Callable[[Sequence[str] | None], int | None], prog: str, argv: Seq
 
 
 def _status_of(error: BaseException, prog: str) -> tuple[int, str | None]:
+    from robotherd import files
+
     if isinstance(error, SystemExit):
         code = error.code
         if code is None or isinstance(code, int):

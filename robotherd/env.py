@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 from robotherd.graph import Graph, grid
 from robotherd.swarm import step_inplace
-from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
+from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask, counts_terminal, level, squared_error
 
 __all__ = ["HerdingEnv"]
 
@@ -23,25 +23,20 @@ _BLUE = (31, 119, 180)
 @numba.njit(cache=True)
 def _step(counts, leader, action, move, stay, repulsion, rng, D, target_fractions, exact, target_counts, mu):
     """One step on ``counts`` (in place) with everything the env returns, in one compiled call: the observation
-    ``(F_0..F_{M-1}, leader)``, the new leader, ``sum_v (n_v/N - T_v)^2`` and whether the counts are terminal."""
+    ``(F_0..F_{M-1}, leader)``, the new leader, ``sum_v (n_v/N - T_v)^2`` and whether the counts are terminal
+    (the task's own compiled rules: :func:`robotherd.task.level`, :func:`~robotherd.task.squared_error`,
+    :func:`~robotherd.task.counts_terminal`)."""
     leader = step_inplace(counts, leader, action, move, stay, repulsion, rng)
     m = counts.shape[0]
     n = 0
     for v in range(m):
         n += counts[v]
     observation = np.empty(m + 1, dtype=np.int64)
-    squared = 0.0
-    terminal = exact
     for v in range(m):
-        observation[v] = (2 * D * counts[v] + n) // (2 * n)  # HerdingTask.discretize
-        d = counts[v] / n - target_fractions[v]
-        squared += d * d
-        if exact and counts[v] != target_counts[v]:
-            terminal = False
+        observation[v] = level(counts[v], n, D)
     observation[m] = leader
-    if not exact:
-        terminal = squared / m < mu
-    return observation, leader, squared, terminal
+    squared = squared_error(counts, n, target_fractions)
+    return observation, leader, squared, counts_terminal(counts, squared, exact, target_counts, mu)
 
 
 def _option(name: str, value, check):
@@ -168,10 +163,9 @@ class HerdingEnv(gym.Env):
         graph = self.task.graph
         self._masks = graph.valid.astype(np.int8)  # A_v of every vertex
         self._kernel_args = (graph.move, graph.stay, self.task.rates.kernel)
-        target = self.task.target_counts
-        self._target_args = (int(D), self.task.target_fractions, bool(exact),
-                             target if target is not None else np.zeros(m, dtype=np.int64), float(mu))
-        self._squared = self.task.mse(self.counts) * m  # sum_v (n_v/N - T_v)^2 of the current counts
+        self._target_args = (int(D), self.task.target_fractions, bool(exact), self.task.kernel_target_counts,
+                             float(mu))
+        self._squared = self.task.squared_error(self.counts)  # sum_v (n_v/N - T_v)^2 of the current counts
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -195,7 +189,7 @@ class HerdingEnv(gym.Env):
         else:
             leader = int(self.np_random.integers(self.task.n_vertices))
         self.counts, self.leader = counts, leader
-        self._squared = self.task.mse(counts) * self.task.n_vertices
+        self._squared = self.task.squared_error(counts)
         return self.task.observe(counts, leader), self._info()
 
     def step(self, action):
