@@ -118,6 +118,20 @@ def deferred_interrupts() -> Iterator[Callable[[], int | None]]:
             signal.signal(sig, handler)
 
 
+def check_task(prog: str, policy, task, strict: bool) -> None:
+    """A one-line warning on stderr when ``policy`` runs on a ``task`` other than its training task
+    (:meth:`robotherd.task.HerdingTask.differences`); with ``strict`` a ``ValueError`` instead (exit status 2)."""
+    differences = policy.task.differences(task)
+    if differences:
+        text = f"policy {policy.path or policy} runs on another task than it was trained for: {'; '.join(differences)}"
+        if strict:
+            raise ValueError(f"{text} (--strict)")
+        print(f"{prog}: warning: {text} (--strict makes this an error)", file=sys.stderr)
+
+
+STRICT_HELP = "refuse (exit status 2) a task other than the policy's training task, instead of a warning"
+
+
 def _first_line(error: BaseException) -> str:
     return str(error).splitlines()[0] if str(error) else type(error).__name__
 
@@ -167,6 +181,8 @@ def _status_of(error: BaseException, prog: str) -> tuple[int, str | None]:
         return EXIT_WRITE_FAILED, f"{prog}: error: {_first_line(error)}"
     if isinstance(error, ValueError):
         return 2, f"{prog}: error: {_first_line(error)}"
+    if isinstance(error, MemoryError):  # a size the checks before the work missed
+        return 2, f"{prog}: error: out of memory ({_first_line(error)})"
     if isinstance(error, OSError):
         return EXIT_WRITE_FAILED, f"{prog}: error: {_first_line(error)}"
     if isinstance(error, KeyboardInterrupt):  # a SIGINT that came in before run() took the handlers

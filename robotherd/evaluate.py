@@ -34,6 +34,10 @@ from robotherd.task import HerdingTask, counts_terminal
 
 __all__ = ["EvaluationResult", "evaluate", "main"]
 
+PROG = "python -m robotherd.evaluate"
+MAX_RUNS = 10**8
+"""Most test runs one evaluation may take (their iterations and outcomes are kept: 9 bytes a run)."""
+
 
 @dataclass(frozen=True)
 class EvaluationResult:
@@ -111,6 +115,9 @@ def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 
     for name, value in (("runs", runs), ("max_iterations", max_iterations)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} is {value!r}; it must be an integer >= 1")
+    if runs > MAX_RUNS:
+        raise ValueError(f"runs is {runs}, over the limit of {MAX_RUNS:.0e} ({9 * runs / 2**30:.3g} GiB of results "
+                         f"at 9 bytes a run)")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed is {seed!r}; it must be an integer >= 0")
     if not 0 <= epsilon <= 1:
@@ -131,7 +138,7 @@ def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 
 
 def _parser() -> cli.ArgumentParser:
     parser = cli.ArgumentParser(
-        prog="python -m robotherd.evaluate",
+        prog=PROG,
         description="Test a herding policy the paper's way: runs from the initial distribution with a uniformly "
                     "random leader start, greedy actions (ties at random), until the terminal set or the "
                     "iteration cap. Task settings default to the policy's own metadata.",
@@ -152,6 +159,7 @@ def _parser() -> cli.ArgumentParser:
     parser.add_argument("--seed", type=cli.non_negative_int, default=0, help="seed of the test runs")
     parser.add_argument("--epsilon", type=cli.probability, default=0.0,
                         help="exploration probability (0: greedy)")
+    parser.add_argument("--strict", action="store_true", help=cli.STRICT_HELP)
     parser.add_argument("--json", action="store_true",
                         help="print one JSON object {mean, std, median, p90, success_rate, runs} last")
     return parser
@@ -175,6 +183,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     task = HerdingTask(base.graph, changes.get("beta", base.beta), changes.get("n_agents", base.n_agents),
                        base.initial, base.target, changes.get("D", base.D), changes.get("mu", base.mu),
                        changes.get("exact", base.exact)) if changes else base
+    cli.check_task(PROG, policy, task, args.strict)
     result = evaluate(policy, task, runs=args.runs, max_iterations=args.max_iterations, seed=args.seed,
                       epsilon=args.epsilon)
     end = f"exact target {np.round(task.target_fractions * task.n_agents).astype(int).tolist()}" if task.exact \
@@ -188,4 +197,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli.run(main, "python -m robotherd.evaluate"))
+    sys.exit(cli.run(main, PROG))

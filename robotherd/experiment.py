@@ -72,6 +72,7 @@ def build_parser() -> cli.ArgumentParser:
                         help="playback speed-up of the video: simulated seconds per video second (the longest "
                              f"possible video, at --max-iterations, must fit {MAX_VIDEO_SECONDS / 3600:g} h)")
     parser.add_argument("--size", default="1280x720", help="video size WIDTHxHEIGHT in pixels")
+    parser.add_argument("--strict", action="store_true", help=cli.STRICT_HELP)
     parser.add_argument("--json", action="store_true", help="print one JSON object with the results last")
     return parser
 
@@ -153,6 +154,7 @@ def main(argv=None) -> int:
     if video is not None:
         _check_video_length(args)
     supervisor = build_supervisor(args, checked)
+    cli.check_task(PROG, checked[0], supervisor.task, args.strict)
     task, policy, initial = supervisor.task, supervisor.policy, checked[1]
     print(f"policy {policy!r}; {task.n_agents} robots from {initial.tolist()} to "
           f"{(task.target_counts.tolist() if task.target_counts is not None else f'MSE < {task.mu}')}, "

@@ -100,6 +100,8 @@ MEANFIELD_HALF_TOLERANCE = 1e-9
 """A mean-field ``D S_v`` within this of a half ``k + 1/2`` rounds up, as the exact value at the half does."""
 _INDEX_TABLE_N = 1 << 16
 MAX_TABLE_BYTES = 2 * 1024**3
+MAX_EPISODES = 50_000_000
+"""Most episodes a run may have: their lengths and epsilons take 16 bytes each (800 MB at the limit)."""
 _CHECKPOINT_FORMAT = "robotherd-checkpoint"
 
 
@@ -165,6 +167,9 @@ class TrainConfig:
             value = getattr(self, name)
             if not _is_int(value) or value < 1:
                 raise ValueError(f"{name} is {value!r}; it must be an integer >= 1")
+        if self.episodes > MAX_EPISODES:
+            raise ValueError(f"episodes is {self.episodes}, over the limit of {MAX_EPISODES} (16 bytes each: "
+                             f"{16 * self.episodes / 2**30:.3g} GiB)")
         if not _is_int(self.seed) or self.seed < 0:
             raise ValueError(f"seed is {self.seed!r}; it must be an integer >= 0")
 

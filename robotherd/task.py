@@ -226,6 +226,24 @@ class HerdingTask:
         """The state ``(F_0, ..., F_{M-1}, leader)`` as int64."""
         return np.append(self.discretize(counts), leader).astype(np.int64)
 
+    def rule(self) -> str:
+        """The terminal rule in words: ``exact target [1, 4, 4, 1]`` or ``MSE < 0.0025``."""
+        return f"exact target {self.target_counts.tolist()}" if self.exact else f"MSE < {self.mu:g}"
+
+    def differences(self, other: HerdingTask) -> list[str]:
+        """What a policy trained on this task meets on ``other`` that it did not learn: another beta, N, D, target or
+        terminal rule, each as ``"beta=0.49 (trained at 0.1)"`` (empty: the same task as far as a policy knows)."""
+        found = []
+        for name, mine, theirs in (("beta", self.beta, other.beta), ("N", self.n_agents, other.n_agents),
+                                   ("D", self.D, other.D)):
+            if mine != theirs:
+                found.append(f"{name}={theirs} (trained at {mine})")
+        if not np.array_equal(self.target_fractions, other.target_fractions):
+            found.append(f"target {other.target_fractions.tolist()} (trained for {self.target_fractions.tolist()})")
+        if self.exact != other.exact or (not self.exact and self.mu != other.mu):
+            found.append(f"{other.rule()} (trained to {self.rule()})")
+        return found
+
     def to_dict(self) -> dict:
         """A JSON-ready description of the task (used in policy files and reports)."""
         beta = self.beta if not isinstance(self.beta, Mapping) else [[v, u, b] for (v, u), b in self.beta.items()]

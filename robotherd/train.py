@@ -26,7 +26,7 @@ from robotherd import cli, files
 from robotherd.graph import grid
 from robotherd.policy import save_policy
 from robotherd.tabular import (ALGORITHMS, DYNAMICS, EPSILON_DECAYS, TrainConfig, TrainProgress, checkpoint_path,
-                               load_checkpoint, save_checkpoint, train)
+                               load_checkpoint, new_state, save_checkpoint, train)
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
 __all__ = ["main"]
@@ -89,10 +89,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                          args.episodes, args.max_iterations, args.seed, args.model)
     files.check_output(args.out, "--out", (".npz",))
     checkpoint = checkpoint_path(args.out)
-    state = load_checkpoint(checkpoint, task, config) if args.resume else None
+    # the table is checked against its size limit and made before the progress bar shows
+    state = load_checkpoint(checkpoint, task, config) if args.resume else new_state(task, config)
     # The handlers are in place before the bar shows: once "episode" is on stderr, a signal is a clean stop.
     with cli.deferred_interrupts() as received, cli.progress(config.episodes, "episode", config.algo, args.quiet,
-                                                             state.episode if state else 0) as bar:
+                                                             state.episode) as bar:
         def progress(p: TrainProgress) -> bool:
             bar.set_postfix_str(f"recent length {p.recent_length:.1f}, {p.steps_per_second / 1e6:.2f} M steps/s",
                                 refresh=False)

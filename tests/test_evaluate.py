@@ -91,3 +91,20 @@ def test_cli_json_and_errors():
         assert done.returncode == 2 and "Traceback" not in done.stderr
         assert len(done.stderr.strip().splitlines()) == 1 and word in done.stderr
     assert "--max-iterations" in _cli("--help").stdout
+
+
+def test_another_task_than_the_training_one_warns_in_one_line_and_strict_refuses_it():
+    done = _cli("--policy", "sarsa", "--runs", "20", "--beta", "0.2", "--agents", "20")
+    assert done.returncode == 0 and len(done.stderr.splitlines()) == 1
+    assert done.stderr.startswith("python -m robotherd.evaluate: warning: policy ")
+    assert "beta=0.2 (trained at 0.1); N=20 (trained at 10)" in done.stderr
+    done = _cli("--policy", "sarsa", "--runs", "20", "--mu", "0.005", "--strict")
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1 and done.stdout == ""
+    assert "MSE < 0.005 (trained to exact target [1, 4, 4, 1]) (--strict)" in done.stderr
+    done = _cli("--policy", "sarsa", "--runs", "20", "--strict")  # its own task: no word
+    assert done.returncode == 0 and done.stderr == ""
+
+
+def test_a_huge_number_of_runs_is_refused_before_allocating():
+    with pytest.raises(ValueError, match="runs is 1000000000000, over the limit of 1e"):
+        evaluate("sarsa", runs=10**12)

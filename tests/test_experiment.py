@@ -133,6 +133,13 @@ def test_a_signal_mid_run_removes_the_partial_video(tmp_path, sig):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_strict_refuses_another_task_before_the_run(tmp_path):
+    run = experiment("--policy", "sarsa", "--beta", "0.2", "--initial", "3,1,1,3", "--mu", "0.01", "--no-video",
+                     "--strict")
+    assert run.returncode == 2 and run.stdout == "" and run.stderr.count("\n") == 1
+    assert "beta=0.2 (trained at 0.1); N=8 (trained at 10); MSE < 0.01 (trained to exact" in run.stderr
+
+
 def test_policy_for_another_graph_exits_2(other_graph_policy, tmp_path):
     run = experiment("--policy", str(other_graph_policy), "--no-video", cwd=tmp_path)
     assert run.returncode == 2 and "2x2 grid" in run.stderr and run.stderr.count("\n") == 1

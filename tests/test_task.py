@@ -70,3 +70,14 @@ def test_to_dict_round_trip():
     task = HerdingTask(grid(2, 2), 0.05, 100, PAPER_INITIAL, PAPER_TARGET, 20, 0.001)
     d = task.to_dict()
     assert d["D"] == 20 and d["mu"] == 0.001 and d["beta"] == 0.05 and d["graph"]["shape"] == [2, 2]
+
+
+def test_differences_name_what_a_policy_did_not_learn():
+    trained = HerdingTask(beta=0.1, n_agents=10, exact=True)
+    assert trained.differences(trained) == []
+    other = HerdingTask(beta=0.05, n_agents=20, D=5, mu=0.001, target=(0.25, 0.25, 0.25, 0.25))
+    assert other.differences(other) == [] and trained.differences(HerdingTask(beta=0.1, n_agents=10, exact=True)) == []
+    assert trained.differences(other) == [
+        "beta=0.05 (trained at 0.1)", "N=20 (trained at 10)", "D=5 (trained at 10)",
+        "target [0.25, 0.25, 0.25, 0.25] (trained for [0.1, 0.4, 0.4, 0.1])",
+        "MSE < 0.001 (trained to exact target [1, 4, 4, 1])"]

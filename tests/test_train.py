@@ -67,7 +67,9 @@ def test_resume_refuses_other_settings(tmp_path):
 @pytest.mark.parametrize("bad, word", [(["--agents", "0"], "'0'"), (["--beta", "nan"], "'nan'"),
                                        (["--alpha", "3"], "'3'"), (["--agents", "7", "--exact"], "N=7"),
                                        (["--mu", "0.1", "--exact"], "not allowed"),
-                                       (["--initial", "0.5,0.5"], "initial")])
+                                       (["--initial", "0.5,0.5"], "initial"),
+                                       (["--episodes", "1000000000000"], "over the limit of 50000000"),
+                                       (["--D", "1000"], "the limit is 2 GiB")])  # before the progress bar
 def test_bad_values_one_line_exit_2(tmp_path, bad, word):
     done = _train("--algo", "sarsa", "--out", str(tmp_path / "x.npz"), *bad)
     assert done.returncode == 2 and "Traceback" not in done.stderr
