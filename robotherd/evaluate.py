@@ -32,7 +32,7 @@ from robotherd.sampling import uniform_int
 from robotherd.tabular import choose_action, observe_counts, state_row, task_arrays
 from robotherd.task import HerdingTask, counts_terminal
 
-__all__ = ["EvaluationResult", "evaluate", "main"]
+__all__ = ["EvaluationResult", "check_table_fits", "evaluate", "main"]
 
 PROG = "python -m robotherd.evaluate"
 MAX_RUNS = 10**8
@@ -93,6 +93,14 @@ def _evaluate_kernel(q, epsilon, runs, max_iterations, task, rng, iterations, te
         terminated[r] = done
 
 
+def check_table_fits(policy: Policy, task: HerdingTask) -> None:
+    """Raise ``ValueError`` unless ``policy``'s table can be read on ``task``: the same graph and D."""
+    if task.graph != policy.task.graph:
+        raise ValueError(f"the task's graph {task.graph!r} is not the policy's {policy.task.graph!r}")
+    if task.D != policy.task.D:
+        raise ValueError(f"the task's D={task.D} is not the policy's D={policy.task.D}; the table is indexed by D")
+
+
 def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 1000, max_iterations: int = 1000,
              seed: int = 0, epsilon: float = 0.0) -> EvaluationResult:
     """Run the test protocol (module docstring) and summarize it.
@@ -108,10 +116,7 @@ def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 
     if not isinstance(policy, Policy):
         policy = load_policy(policy)
     task = policy.task if task is None else task
-    if task.graph != policy.task.graph:
-        raise ValueError(f"the task's graph {task.graph!r} is not the policy's {policy.task.graph!r}")
-    if task.D != policy.task.D:
-        raise ValueError(f"the task's D={task.D} is not the policy's D={policy.task.D}; the table is indexed by D")
+    check_table_fits(policy, task)
     for name, value in (("runs", runs), ("max_iterations", max_iterations)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} is {value!r}; it must be an integer >= 1")
@@ -183,6 +188,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     task = HerdingTask(base.graph, changes.get("beta", base.beta), changes.get("n_agents", base.n_agents),
                        base.initial, base.target, changes.get("D", base.D), changes.get("mu", base.mu),
                        changes.get("exact", base.exact)) if changes else base
+    check_table_fits(policy, task)  # an error before a warning
     cli.check_task(PROG, policy, task, args.strict)
     result = evaluate(policy, task, runs=args.runs, max_iterations=args.max_iterations, seed=args.seed,
                       epsilon=args.epsilon)
