@@ -1,8 +1,8 @@
 """The paper's study (section 3, figs. 4-6) drawn and checked from sweep rows: the figures and ``report.md``.
 
 Pure functions of the rows that :mod:`robotherd.sweep` writes to its CSVs (one dict per tested policy and N, with
-every setting and the test figures): :func:`figure_png` draws one of the paper's figures, :func:`report_markdown`
-checks the trends the paper's text states, point by point. :mod:`robotherd.sweep` writes both next to the CSVs.
+every setting and the test figures): :func:`draw_figure` draws one of the paper's figures (:func:`figure_png` as
+PNG), :func:`report_markdown` checks the trends the paper's text states, point by point. :mod:`robotherd.sweep` writes both next to the CSVs.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 
-__all__ = ["ALGO_LABELS", "REPORTED", "TOLERANCE", "figure_png", "report_markdown"]
+__all__ = ["ALGO_LABELS", "REPORTED", "TOLERANCE", "draw_figure", "figure_png", "report_markdown"]
 
 ALGO_LABELS = {"qlearning": "Q-learning", "sarsa": "SARSA"}
 
@@ -40,8 +40,23 @@ def _series(rows, match: Mapping, x: str) -> tuple[list, list, list]:
 
 
 def figure_png(rows: Sequence[dict], kind: str, settings: Sequence[str]) -> bytes:
-    """The paper's figure ``kind`` drawn from a sweep's rows, as PNG bytes (one column per algorithm, Q-learning
-    left).
+    """The paper's figure ``kind`` (:func:`draw_figure`) as PNG bytes, quantized to 128 colours to stay small."""
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    fig = draw_figure(rows, kind, settings)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=80, metadata={"Software": None})
+    plt.close(fig)
+    small = io.BytesIO()  # a 128-colour palette: a third of the bytes, no visible loss on line plots
+    Image.open(buffer).convert("RGB").quantize(colors=128, dither=Image.Dither.NONE).save(small, "PNG",
+                                                                                           optimize=True)
+    return small.getvalue()
+
+
+def draw_figure(rows: Sequence[dict], kind: str, settings: Sequence[str]):
+    """The paper's figure ``kind`` drawn from a sweep's rows, as a matplotlib Figure (one column per algorithm,
+    Q-learning left; the caller closes it).
 
     * ``fig4``: mean iterations vs mu (log y), one line per D with its +-1 std band.
     * ``fig5``: mean iterations vs N (tested on the training N), one line per beta in the top row, then one
@@ -49,7 +64,7 @@ def figure_png(rows: Sequence[dict], kind: str, settings: Sequence[str]) -> byte
     * ``fig6``: mean iterations vs tested N (log x), one row per beta, one line per training N with its band.
 
     ``settings`` names the rows' setting columns. Rows that differ only in settings the figure does not show
-    (several seeds, say) are pooled: the mean and std of all their test runs together, and the title says so. The PNG is quantized to 128 colours to stay small.
+    (several seeds, say) are pooled: the mean and std of all their test runs together, and the title says so.
     """
     import matplotlib
 
@@ -116,15 +131,7 @@ def figure_png(rows: Sequence[dict], kind: str, settings: Sequence[str]) -> byte
                                                            else "")
                  + (f"; runs pooled over {', '.join(pooled)}" if pooled else ""), fontsize=10)
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=80, metadata={"Software": None})
-    plt.close(fig)
-    from PIL import Image
-
-    small = io.BytesIO()  # a 128-colour palette: a third of the bytes, no visible loss on line plots
-    Image.open(buffer).convert("RGB").quantize(colors=128, dither=Image.Dither.NONE).save(small, "PNG",
-                                                                                           optimize=True)
-    return small.getvalue()
+    return fig
 
 
 # ---------------------------------------------------------------- report

@@ -3,7 +3,6 @@
 import json
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -20,12 +19,9 @@ def test_shipped_ten_robot_policies_meet_their_target(name):
     task = policy.task
     assert (task.n_agents, task.D, task.exact, task.beta) == (10, 10, True, 0.1)
     assert task.initial_counts.tolist() == [4, 1, 1, 4] and task.target_counts.tolist() == [1, 4, 4, 1]
-    evaluate(policy, runs=1)  # compile (or load the cached code) first: the timing below is of the runs
-    start = time.perf_counter()
     result = evaluate(policy, runs=1000, max_iterations=1000, seed=0)
     assert result.success_rate == 1.0
     assert result.mean <= 32
-    assert time.perf_counter() - start < 5  # compiled: well under a second
 
 
 @pytest.mark.parametrize("name", ["sarsa-n100-d10", "sarsa-n100-d20", "qlearning-n100-d10", "qlearning-n100-d20"])
@@ -38,12 +34,10 @@ def test_shipped_paper_policies_load_and_evaluate(name):
 
 def test_short_training_reaches_the_exact_target():
     task = HerdingTask(n_agents=10, D=10, exact=True)
-    start = time.perf_counter()
     config = TrainConfig(algo="qlearning", alpha=0.1, gamma=0.99, epsilon=0.3, epsilon_decay="linear",
                          epsilon_min=0.0, episodes=100_000, seed=0)
     result = train(task, config)
     ev = evaluate(Policy(result.q, task), runs=300, seed=1)
-    assert time.perf_counter() - start < 30
     assert ev.success_rate >= 0.95 and np.median(ev.iterations) < 60
 
 

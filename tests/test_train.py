@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -12,7 +13,9 @@ import pytest
 
 from robotherd.policy import load_policy
 
-ARGS = ["--algo", "sarsa", "--agents", "10", "--exact", "--D", "10", "--episodes", "60000", "--seed", "3",
+# Long enough (about 3 s of training alone, more under load) that the signal, sent within milliseconds of the
+# progress bar's first line, always arrives during training.
+ARGS = ["--algo", "sarsa", "--agents", "10", "--exact", "--D", "10", "--episodes", "300000", "--seed", "3",
         "--epsilon", "0.3", "--epsilon-decay", "linear", "--epsilon-min", "0", "--gamma", "0.99"]
 
 
@@ -32,10 +35,16 @@ def test_json_and_policy_file(tmp_path):
     assert policy.metadata["training"]["steps"] == summary["steps"] and policy.algorithm == "qlearning"
 
 
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory):
+    """The policy of the uninterrupted training."""
+    path = tmp_path_factory.mktemp("whole") / "whole.npz"
+    assert _train(*ARGS, "--out", str(path), "--quiet").returncode == 0
+    return load_policy(path)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_then_resume_gives_the_same_table(tmp_path, sig):
-    whole = tmp_path / "whole.npz"
-    assert _train(*ARGS, "--out", str(whole), "--quiet").returncode == 0
+def test_signal_then_resume_gives_the_same_table(tmp_path, sig, whole):
     out = tmp_path / "part.npz"
     checkpoint = tmp_path / "part.checkpoint.npz"
     proc = subprocess.Popen([sys.executable, "-m", "robotherd.train", *ARGS, "--out", str(out)],
@@ -47,14 +56,14 @@ def test_signal_then_resume_gives_the_same_table(tmp_path, sig):
         seen += proc.stderr.read(1)
     proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=60)
-    if proc.returncode == 0:
-        pytest.skip("training finished before the signal arrived")
-    assert proc.returncode == 128 + sig, stderr
+    assert proc.returncode == 128 + sig, f"exit {proc.returncode}, not {128 + sig}: {stderr[-500:]}"
     assert "Traceback" not in stderr and checkpoint.is_file() and not out.exists()
+    stopped = re.search(r"stopped after episode (\d+)/300000", stderr)
+    assert stopped and int(stopped.group(1)) < 300000, stderr[-500:]
     done = _train(*ARGS, "--out", str(out), "--resume", "--quiet")
     assert done.returncode == 0, done.stderr
-    assert np.array_equal(load_policy(out).q, load_policy(whole).q)
-    assert load_policy(out).metadata["training"]["steps"] == load_policy(whole).metadata["training"]["steps"]
+    assert np.array_equal(load_policy(out).q, whole.q)
+    assert load_policy(out).metadata["training"]["steps"] == whole.metadata["training"]["steps"]
     assert not checkpoint.exists()
 
 
