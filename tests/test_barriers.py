@@ -1,7 +1,9 @@
-"""The barrier QP: agrees with a reference solve, keeps its constraints, falls back in one documented way."""
+"""The barrier QP: keeps the constraints of the math, is their optimum, falls back in one documented way."""
 
 import numpy as np
 import pytest
+import qpsolvers
+from scipy import sparse
 
 from robotherd.barriers import BarrierCertificate, BarrierConfig
 from robotherd.control import projected_points
@@ -91,3 +93,125 @@ def test_bad_input_is_rejected():
         BarrierCertificate(3, solver="no-such-solver")
     with pytest.raises(ValueError, match="n_robots"):
         BarrierCertificate(0)
+
+
+# ---- the certificate against the math, independent of the code's matrices ---------------------------------------
+# The point p = c + d e(theta) of a differential-drive robot is moved here by integrating the unicycle exactly
+# (an arc) for +-DT, and its velocity is the central difference; the constraints and the QP are then written from
+# the module docstring's formulas with that measured motion. Nothing is read back from BarrierCertificate.
+
+DT = 1e-6
+
+
+def _point_after(pose, wheels, t, config):
+    """The projected point after ``t`` s of constant wheel speeds (rad/s), by the exact arc of the unicycle."""
+    x, y, theta = pose
+    v = config.wheel_radius * (wheels[0] + wheels[1]) / 2
+    omega = config.wheel_radius * (wheels[1] - wheels[0]) / config.axle_length
+    # The arc's chord: length v t sinc(omega t / 2) along the mean heading theta + omega t / 2 (no 0/0 at omega = 0).
+    chord = v * t * np.sinc(omega * t / (2 * np.pi))
+    x, y = x + chord * np.cos(theta + omega * t / 2), y + chord * np.sin(theta + omega * t / 2)
+    theta += omega * t
+    d = config.projection_distance
+    return np.array([x + d * np.cos(theta), y + d * np.sin(theta)])
+
+
+def _point_velocity(pose, wheels, config):
+    return (_point_after(pose, wheels, DT, config) - _point_after(pose, wheels, -DT, config)) / (2 * DT)
+
+
+def _safety_violations(poses, wheels, config, slack):
+    """The docstring's constraints that the measured motion breaks by more than ``slack``."""
+    d = config.projection_distance
+    points = poses[:, :2] + d * np.column_stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])])
+    velocity = np.array([_point_velocity(p, w, config) for p, w in zip(poses, wheels)])
+    bad = []
+    n = len(poses)
+    for i in range(n):
+        for j in range(i + 1, n):
+            gap = points[i] - points[j]
+            h = gap @ gap - config.safety_radius ** 2
+            dh = 2 * gap @ (velocity[i] - velocity[j])
+            if dh < -config.gamma * h ** 3 - slack:
+                bad.append(("pair", i, j, dh, -config.gamma * h ** 3))
+    x0, x1, y0, y1 = config.arena
+    lo = np.array([x0, y0]) + config.boundary_margin
+    hi = np.array([x1, y1]) - config.boundary_margin
+    kappa = config.boundary_gain
+    for i in range(n):
+        if np.any(velocity[i] < -kappa * (points[i] - lo) - slack) or np.any(velocity[i] > kappa * (hi - points[i]) + slack):
+            bad.append(("boundary", i, velocity[i]))
+    if np.abs(wheels).max() > config.wheel_limit + 1e-9:
+        bad.append(("wheels", np.abs(wheels).max()))
+    return bad
+
+
+def _reference_wheels(poses, u, config):
+    """The certificate's QP written from the math with the measured point motion, solved by Clarabel (rad/s)."""
+    n = len(poses)
+    # dp/dt is linear in the wheel speeds: its columns are the velocities for unit wheel speeds.
+    J = np.zeros((2 * n, 2 * n))
+    for i, pose in enumerate(poses):
+        for k in range(2):
+            J[2 * i:2 * i + 2, 2 * i + k] = _point_velocity(pose, np.eye(2)[k], config)
+    rho = config.regularization * config.wheel_radius ** 2
+    P = 2 * (J.T @ J + rho * np.eye(2 * n))
+    q = -2 * J.T @ u.ravel()
+    d = config.projection_distance
+    points = poses[:, :2] + d * np.column_stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])])
+    G, h = [], []
+    for i in range(n):
+        for j in range(i + 1, n):
+            gap = points[i] - points[j]
+            # -2 gap' (J_i w_i - J_j w_j) <= gamma h^3
+            G.append(-2 * (gap @ J[2 * i:2 * i + 2] - gap @ J[2 * j:2 * j + 2]))
+            h.append(config.gamma * (gap @ gap - config.safety_radius ** 2) ** 3)
+    x0, x1, y0, y1 = config.arena
+    lo = np.array([x0, y0]) + config.boundary_margin
+    hi = np.array([x1, y1]) - config.boundary_margin
+    for i in range(n):
+        for axis in range(2):
+            G.append(J[2 * i + axis])
+            h.append(config.boundary_gain * (hi[axis] - points[i, axis]))
+            G.append(-J[2 * i + axis])
+            h.append(config.boundary_gain * (points[i, axis] - lo[axis]))
+    limit = np.full(2 * n, config.wheel_limit)
+    wheels = qpsolvers.solve_qp(sparse.csc_matrix(P), q, sparse.csc_matrix(np.array(G)), np.array(h), lb=-limit, ub=limit, solver="clarabel",
+                                tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    assert wheels is not None
+    return wheels.reshape(n, 2)
+
+
+def crowded_state(rng, n=6):
+    """Robots packed in a random corner, nominal velocities into each other and into the walls (m/s)."""
+    corner = rng.choice([-1.0, 1.0], size=2)
+    while True:
+        xy = rng.uniform([0.95, 0.35], [1.48, 0.88], size=(n, 2))
+        poses = np.column_stack([xy, rng.uniform(-np.pi, np.pi, n)])
+        points = projected_points(poses)
+        gaps = np.linalg.norm(points[:, None] - points[None], axis=2) + np.eye(n) * 9
+        if gaps.min() > 0.175 and np.all(points < [1.505, 0.905]):
+            inward = points.mean(axis=0) - points
+            u = 0.15 * inward / np.linalg.norm(inward, axis=1, keepdims=True) + [0.4, 0.4]
+            poses[:, :2] *= corner
+            poses[:, 2] = np.arctan2(corner[1] * np.sin(poses[:, 2]), corner[0] * np.cos(poses[:, 2]))
+            return poses, u * corner
+
+
+@pytest.mark.filterwarnings("ignore:The default value of raise_error:PendingDeprecationWarning")
+def test_wheels_keep_the_constraints_of_the_math_and_are_its_optimum():
+    rng = np.random.default_rng(4)
+    config = BarrierConfig()
+    barrier = BarrierCertificate(6, config)
+    active = np.zeros(2, dtype=int)  # states where the nominal motion would break a pair, a boundary constraint
+    for _ in range(25):
+        poses, u = crowded_state(rng)
+        wheels = barrier.filter(poses, u)
+        assert _safety_violations(poses, wheels, config, slack=1e-5) == []
+        # Following the nominal velocities unfiltered would break some constraint: the certificate had work to do.
+        free = np.array([np.linalg.lstsq(np.column_stack([_point_velocity(p, e, config) for e in np.eye(2)]), ui,
+                                         rcond=None)[0] for p, ui in zip(poses, u)])
+        kinds = {v[0] for v in _safety_violations(poses, free, config, slack=1e-5)}
+        active += np.array(["pair" in kinds, "boundary" in kinds])
+        np.testing.assert_allclose(wheels, _reference_wheels(poses, u, config), atol=1e-3, rtol=0)
+    assert barrier.failures == 0 and np.all(active >= 15), active
