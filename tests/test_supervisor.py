@@ -1,5 +1,6 @@
 """The herding experiment on the MuJoCo testbed, through the library."""
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -68,3 +69,52 @@ def test_sarsa_seed_27_every_robot_arrives():
     assert result.reached and result.not_arrived == 0
     drives = [r.min_distance for r in result.history if r.action == "Stay"]
     assert all(d is not None for d in drives) and result.min_distance == min(drives) > 0.12
+
+
+def _counts_from_mujoco(testbed):
+    """Robots per cell, counted here from each chassis' free joint in MuJoCo: cells 0 1 / 2 3 split at x = 0 (x = 0
+    goes right) and y = 0 (y = 0 goes down)."""
+    counts = [0, 0, 0, 0]
+    for i in range(testbed.n_robots):
+        x, y = testbed.data.joint(f"robot{i}/root").qpos[:2]
+        counts[(0 if y > 0 else 2) + (1 if x >= 0 else 0)] += 1
+    return counts
+
+
+def _push_a_robot_into_another_cell(testbed, rng):
+    """Move one robot (as a bump or a slip would) to the centre of another cell, if no robot is near it there."""
+    centres = np.array([[-0.8, 0.5], [0.8, 0.5], [-0.8, -0.5], [0.8, -0.5]])
+    positions = np.array([testbed.data.joint(f"robot{i}/root").qpos[:2] for i in range(testbed.n_robots)])
+    robot = int(rng.integers(testbed.n_robots))
+    free = [c for c in centres if np.linalg.norm(positions - c, axis=1).min() > 0.3
+            and np.linalg.norm(positions[robot] - c) > 0.5]
+    if free:
+        joint = testbed.data.joint(f"robot{robot}/root")
+        joint.qpos[:2] = free[int(rng.integers(len(free)))]
+        joint.qvel[:] = 0.0
+        mujoco.mj_forward(testbed.model, testbed.data)
+
+
+def test_counts_and_decisions_come_from_the_poses_in_mujoco():
+    """The supervisor must count robots where MuJoCo has them, not where it sent them: after every iteration one
+    robot is pushed into another cell behind its back (breaking on_iteration's contract on purpose); each record's
+    counts and the state the policy sees next are compared with a recount from the MuJoCo state made here."""
+    policy = load_policy("sarsa")
+    seen = []
+    act = policy.act
+    policy.act = lambda counts, leader, **kw: seen.append(list(np.asarray(counts))) or act(counts, leader, **kw)
+    supervisor = Supervisor(policy, [4, 1, 1, 4], SupervisorConfig(seed=0, max_iterations=15))
+    rng = np.random.default_rng(5)
+    recounts, records = [_counts_from_mujoco(supervisor.testbed)], []
+
+    def after(record):  # the record's counts are the poses' at the end of iteration k, which decide k + 1
+        recounts.append(_counts_from_mujoco(supervisor.testbed))
+        assert record.counts == recounts[-1], record.k
+        records.append(record)
+        _push_a_robot_into_another_cell(supervisor.testbed, rng)  # shows in k + 1's counts unless it drives back
+
+    result = supervisor.run(on_iteration=after)
+    assert seen == recounts[:len(seen)] and len(seen) == result.iterations  # the policy saw the recounts
+    mismatched = [r for r in records if r.counts != r.assigned]
+    assert len(mismatched) >= 3  # the pushes showed: counting by assigned cells would have failed above
+    assert all(not r.consistent for r in mismatched) and result.mismatches == len(mismatched)
