@@ -107,3 +107,29 @@ def test_inversion_matches_numpy_stream():
 
     a, b = np.random.default_rng(5), np.random.default_rng(5)
     assert [ours(a) for _ in range(200)] == [theirs(b) for _ in range(200)]
+
+
+@numba.njit
+def _histogram(k, n, p, log_q, rng):
+    out = np.zeros(n + 1, np.int64)
+    for _ in range(k):
+        out[binomial(n, p, log_q, rng)] += 1
+    return out
+
+
+# BTRS accepts outside its squeeze by comparing with f(k) / f(m) at the mode m = floor((n + 1) p); with the wrong m
+# the law is off by a fraction of a percent near the mode, which 200 000 draws cannot see. The sampler's exact law
+# under an off-by-one (computed by integrating its acceptance region over a 2e7-point grid, in the development of
+# this test) is furthest from Bin(n, p) where (n + 1) p sits just at an integer: a chi-square noncentrality of
+# 1.1e-3 per draw for m + 1 at (23, 0.5) and 5.1e-4 for m - 1 at (26, 0.48) (here mirrored: p = 0.52), so 2e6 draws
+# give a noncentrality above 1000, far past the threshold below. (m = floor(n p) differs by at most 6e-10 per
+# draw over n <= 130: not a detectable error.)
+@pytest.mark.parametrize("n,p", [(23, 0.5), (26, 0.52)])
+def test_btrs_near_its_mode_has_the_binomial_law(n, p):
+    draws = 2_000_000
+    observed = _histogram(draws, n, p, np.log1p(-p), np.random.default_rng(13))
+    expected = stats.binom.pmf(np.arange(n + 1), n, p) * draws
+    keep = expected >= 20
+    chi2 = stats.chisquare(np.append(observed[keep], observed[~keep].sum()),
+                           np.append(expected[keep], expected[~keep].sum()))
+    assert chi2.pvalue > 1e-4

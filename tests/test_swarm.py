@@ -74,16 +74,29 @@ def test_batched_repulsion_has_the_same_law():
     assert _multinomial_p_value(counts[:, 1:3]) > 1e-3
 
 
-def test_repulsion_above_the_table_has_the_multinomial_moments():
-    # 1000 followers: the draws are above the tables' 256 trials (robotherd.sampling.binomial, BTRS)
+def _binomial_p_value(x, n, p):
+    """Chi-square goodness of fit of the draws ``x`` against Bin(n, p), tails beyond 1e-6 pooled."""
+    lo, hi = stats.binom.ppf([1e-6, 1 - 1e-6], n, p).astype(int)
+    edges = np.arange(lo, hi + 2)
+    observed, _ = np.histogram(np.clip(x, lo, hi), bins=edges)
+    expected = np.diff(stats.binom.cdf(edges - 1, n, p)) * len(x)
+    expected[0] += stats.binom.cdf(lo - 1, n, p) * len(x)
+    expected[-1] += stats.binom.sf(hi, n, p) * len(x)
+    return stats.chisquare(observed, expected).pvalue
+
+
+@pytest.mark.parametrize("n", [257, 1000, 5000])
+def test_repulsion_above_the_table_has_the_multinomial_law(n):
+    # More than 256 followers at the leader: the draws leave the tables for robotherd.sampling.binomial (BTRS).
+    # Each marginal of Multinomial(n; b, b, 1 - 2 b) is Bin(n, b), and the two moved together are Bin(n, 2 b).
     rng = np.random.default_rng(5)
-    b = 40_000
-    counts, _ = swarm.step_batch(np.tile([1000, 0, 0, 0], (b, 1)), np.zeros(b), np.full(b, STAY), GRID, RATES, rng)
-    moved = counts[:, 1:3]
-    np.testing.assert_allclose(moved.mean(axis=0), [100, 100], atol=0.2)
-    cov = np.cov(moved.T)
-    np.testing.assert_allclose(np.diag(cov), [90, 90], rtol=0.03)  # n p (1 - p)
-    assert cov[0, 1] == pytest.approx(-10, abs=1.5)  # -n p^2
+    b = 200_000
+    counts, _ = swarm.step_batch(np.tile([n, 0, 0, 0], (b, 1)), np.zeros(b), np.full(b, STAY), GRID, RATES, rng)
+    assert np.all(counts.sum(axis=1) == n)
+    for moved, p in ((counts[:, 1], 0.1), (counts[:, 2], 0.1), (counts[:, 1] + counts[:, 2], 0.2)):
+        assert _binomial_p_value(moved, n, p) > 1e-4
+    cov = np.cov(counts[:, 1:3].T)
+    assert cov[0, 1] == pytest.approx(-n * 0.01, rel=0.1)  # -n b^2
 
 
 def test_conservation_moves_and_edges():
