@@ -175,9 +175,58 @@ def test_no_learned_policy_beats_the_optimum(name, ten_robots):
     assert result.mean > ten_robots.expected_iterations - 3 * result.std / math.sqrt(result.runs)
 
 
-def test_no_paper_setting_policy_beats_the_optimum():
-    solution = solve(HerdingTask(n_agents=100, beta=0.1, mu=0.0025))
+@pytest.fixture(scope="module")
+def hundred_robots():
+    return solve(HerdingTask(n_agents=100, beta=0.1, mu=0.0025))
+
+
+def _stay_value(counts, v, values, space, beta=0.1):
+    """W(n, v) = 1 + E[V(n', v)] after a Stay at v on the 2x2 grid, over every outcome of the multinomial
+    (scipy's pmf): the followers at v go to each of v's two neighbours with probability beta."""
+    neighbours = {0: (1, 2), 1: (0, 3), 2: (0, 3), 3: (1, 2)}[v]
+    n = counts[v]
+    m1, m2 = np.array([(a, b) for a in range(n + 1) for b in range(n + 1 - a)]).T
+    outcomes = np.tile(counts, (m1.size, 1))
+    outcomes[:, v] -= m1 + m2
+    outcomes[:, neighbours[0]] += m1
+    outcomes[:, neighbours[1]] += m2
+    pmf = multinomial.pmf(np.column_stack([m1, m2, n - m1 - m2]), n, [beta, beta, 1 - 2 * beta])
+    return 1 + pmf @ values[space.rank(outcomes), v]
+
+
+def test_hundred_robot_values_solve_the_bellman_equation(hundred_robots):
+    """The N=100 optimum (12.7534) checked independently of the solver's transitions: at the start and at 300
+    random count states, V(n, l) = min over v of dist(l, v) + W(n, v) (walk to v, then Stay), with W from the
+    multinomial's pmf, the terminal set MSE < mu and the 2x2 grid's walking distances written here."""
+    solution = hundred_robots
+    values, space = solution.values, solution.space
     assert solution.expected_iterations == pytest.approx(12.7534, abs=1e-4)
+    target = np.array([0.1, 0.4, 0.4, 0.1])
+    distance = np.array([[abs(a // 2 - b // 2) + abs(a % 2 - b % 2) for b in range(4)] for a in range(4)])
+    rng = np.random.default_rng(6)
+    states = [np.array([40, 10, 10, 40])] + [space.counts[i] for i in rng.integers(space.size, size=300)]
+    checked = 0
+    for counts in states:
+        rank = int(space.rank(counts))
+        if np.mean((counts / 100 - target) ** 2) < 0.0025:
+            np.testing.assert_array_equal(values[rank], 0)
+            continue
+        stay = np.array([_stay_value(counts, v, values, space) for v in range(4)])
+        np.testing.assert_allclose(values[rank], (distance + stay).min(axis=1), rtol=0, atol=1e-7)
+        checked += 1
+    assert checked > 200
+
+
+def test_hundred_robot_optimum_by_monte_carlo(hundred_robots):
+    """200 000 runs of the optimal policy on the count core (robotherd.swarm's sampler, not the solver's matrices)
+    average to its value: 12.7534 within 4 standard errors (about 0.02)."""
+    iterations = _monte_carlo(hundred_robots, runs=200_000, seed=7)
+    se = iterations.std() / math.sqrt(iterations.size)
+    assert se < 0.02 and abs(iterations.mean() - hundred_robots.expected_iterations) < 4 * se
+
+
+def test_no_paper_setting_policy_beats_the_optimum(hundred_robots):
+    solution = hundred_robots
     for name in ("sarsa-n100-d10", "qlearning-n100-d10"):
         result = evaluate(name, runs=500, max_iterations=1000, seed=5)
         assert result.mean > solution.expected_iterations - 3 * result.std / math.sqrt(result.runs)
