@@ -203,11 +203,13 @@ def progress(total: int | None = None, unit: str = "it", desc: str | None = None
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Adds ``(default: X)`` to an option's help only where it says something: not for required options, flags,
-    options without a default, or help that already names its default."""
+    options without a default or with an empty one (a repeatable option), or help that already names its default."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        if action.required or action.default is None or action.default is False or "default" in text:
+        empty = action.default is None or action.default is False or (
+            isinstance(action.default, (list, tuple)) and not action.default)
+        if action.required or empty or "default" in text:
             return text
         return super()._get_help_string(action)
 

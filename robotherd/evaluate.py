@@ -36,6 +36,7 @@ __all__ = ["EvaluationResult", "check_table_fits", "evaluate", "main"]
 
 PROG = "python -m robotherd.evaluate"
 MAX_RUNS = 10**8
+_CHUNK_RUNS = 10_000  # runs per compiled call (the generator goes on from one to the next: the same draws)
 """Most test runs one evaluation may take (their iterations and outcomes are kept: 9 bytes a run)."""
 
 
@@ -131,8 +132,11 @@ def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 
     iterations = np.zeros(runs, dtype=np.int64)
     terminated = np.zeros(runs, dtype=np.bool_)
     start = time.perf_counter()
-    _evaluate_kernel(policy.flat, float(epsilon), int(runs), int(max_iterations), task_arrays(task), rng,
-                     iterations, terminated)
+    arrays = task_arrays(task)
+    for first in range(0, runs, _CHUNK_RUNS):  # back in Python between chunks, where a Ctrl-C is seen
+        last = min(first + _CHUNK_RUNS, runs)
+        _evaluate_kernel(policy.flat, float(epsilon), last - first, int(max_iterations), arrays, rng,
+                         iterations[first:last], terminated[first:last])
     seconds = time.perf_counter() - start
     return EvaluationResult(
         mean=float(iterations.mean()), std=float(iterations.std()), median=float(np.median(iterations)),

@@ -106,3 +106,23 @@ def test_help_says_defaults_only_where_they_say_something():
     text = parser.format_help()
     assert "None" not in text and "default: False" not in text and "(default: 0.0)" in text
     assert text.count("default") == 2
+
+
+@pytest.mark.parametrize("module, args, sig, started", [
+    ("robotherd.optimal", ["--agents", "60", "--beta", "0.1", "--exact"], signal.SIGINT, "value iteration"),
+    ("robotherd.evaluate", ["--policy", "sarsa", "--runs", "50000000"], signal.SIGTERM, None),
+])
+def test_a_signal_mid_run_is_one_line_and_128_plus_the_signal(module, args, sig, started):
+    proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    if started is not None:
+        seen = ""
+        while started not in seen and proc.poll() is None:  # the progress bar: the work has begun
+            seen += proc.stderr.read(1)
+    else:
+        time.sleep(4)  # past the imports, as a rule; the evaluation takes a minute
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + sig and "Traceback" not in err and out == ""
+    last = err.replace("\r", "\n").splitlines()[-1]  # "... during start-up" where a loaded machine is that slow
+    assert last.startswith(f"python -m {module}: interrupted by {sig.name}")

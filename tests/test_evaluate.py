@@ -102,3 +102,11 @@ def test_another_task_than_the_training_one_warns_in_one_line_and_strict_refuses
 def test_a_huge_number_of_runs_is_refused_before_allocating():
     with pytest.raises(ValueError, match="runs is 1000000000000, over the limit of 1e"):
         evaluate("sarsa", runs=10**12)
+
+
+def test_runs_in_chunks_give_the_draws_of_one_call(monkeypatch):
+    import robotherd.evaluate as module
+
+    whole = evaluate("qlearning", runs=50, seed=2)
+    monkeypatch.setattr(module, "_CHUNK_RUNS", 7)
+    assert np.array_equal(evaluate("qlearning", runs=50, seed=2).iterations, whole.iterations)
