@@ -20,7 +20,8 @@ import time
 import numpy as np
 import qpsolvers
 
-from robotherd.testbed import Testbed, cell_slots
+from robotherd.arena import cell_slots
+from robotherd.testbed import Testbed
 
 
 def swap_rows() -> tuple[np.ndarray, np.ndarray]:

@@ -1,6 +1,13 @@
-"""The 10-robot herding experiment on the MuJoCo testbed, with an off-screen video.
+"""The herding experiment on the MuJoCo testbed, with an off-screen video.
 
     python -m robotherd.experiment --policy sarsa
+    python -m robotherd.experiment --policy grid-3x3 --grid 3x3 --robots 12 --no-video
+    python -m robotherd.experiment --policy P --robots 20 --arena 4.8x3.0
+
+The grid, the number of robots, the start and the target are the policy's task unless given (``--grid`` and
+``--robots`` must then match the policy's; ``--initial`` may be any start with the policy's N). Every cell must
+hold the whole fleet (the herding can gather it in one cell), so the fleet is refused, naming the most that fits,
+when the goal slots of a cell of the ``--arena`` (default the Robotarium's 3.2 x 2.0 m) cannot take it.
 
 Exit status: 0 the target was reached, 1 it was not (within the iteration cap), 2 bad input (the video's path and
 length included, checked before the run), 3 the video could not be rendered (no OpenGL backend starts), 130 or 143
@@ -20,11 +27,14 @@ import numpy as np
 from tqdm import tqdm
 
 from robotherd import cli, files
+from robotherd.arena import DEFAULT_SIZE, ArenaGrid
 from robotherd.policy import load_policy
 
 __all__ = ["main"]
 
 PROG = "python -m robotherd.experiment"
+MAX_GRID = (4, 4)
+"""Largest grid the testbed takes."""
 RENDERS = Path("renders")
 MAX_VIDEO_SECONDS = 4 * 3600.0
 """Longest video a run may be able to write (s): ``--speed`` and ``--max-iterations`` are refused beyond it."""
@@ -38,6 +48,16 @@ def _counts(text: str) -> list[int]:
     return values
 
 
+def _arena_size(text: str) -> tuple[float, float]:
+    try:
+        width, height = (float(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not WIDTHxHEIGHT in metres, e.g. 3.2x2.0") from None
+    if not (np.isfinite(width) and np.isfinite(height) and width > 0 and height > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: the arena's width and height must be positive metres")
+    return width, height
+
+
 def experiment_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options that define one experiment (policy, seed, task, stop rule) to ``parser``."""
     parser.add_argument("--policy", required=True,
@@ -49,8 +69,17 @@ def experiment_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epsilon", type=cli.probability, default=0.0,
                         help="probability of a random action instead of the policy's greedy one")
     parser.add_argument("--max-iterations", type=cli.positive_int, default=200, help="iteration cap")
-    parser.add_argument("--initial", type=_counts, default=[4, 1, 1, 4],
-                        help="robots per cell at the start, cells 0 1 / 2 3 row-major from the top left")
+    parser.add_argument("--grid", type=cli.grid_shape, default=None, metavar="ROWSxCOLS",
+                        help=f"the grid of cells, up to {MAX_GRID[0]}x{MAX_GRID[1]} (default and only choice: the "
+                             "policy's)")
+    parser.add_argument("--robots", type=cli.positive_int, default=None, metavar="N",
+                        help="number of robots (default and only choice: the policy's N)")
+    parser.add_argument("--initial", type=_counts, default=None,
+                        help="robots per cell at the start, cells row-major from the top left (default: the "
+                             "policy's initial distribution, e.g. 4,1,1,4)")
+    parser.add_argument("--arena", type=_arena_size, default=DEFAULT_SIZE, metavar="WxH",
+                        help="arena width x height in metres, centred on the origin (default 3.2x2.0, the "
+                             "Robotarium's)")
     parser.add_argument("--mu", type=cli.positive_float, default=None,
                         help="stop when the MSE to the target is below MU instead of at the exact target counts")
 
@@ -58,9 +87,9 @@ def experiment_arguments(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> cli.ArgumentParser:
     parser = cli.ArgumentParser(
         prog=PROG,
-        description="Herd 10 simulated differential-drive robots over the 2x2 grid of the arena with a trained "
-                    "leader policy: MuJoCo physics, OSQP barrier certificates, counts read from the robots' poses. "
-                    "Prints one line per iteration and a Robotarium-style check of the run, and writes a video.",
+        description="Herd simulated differential-drive robots over the grid of cells of the arena with a trained "
+                    "leader policy (its grid, N, start and target unless given): MuJoCo physics, OSQP barrier "
+                    "certificates, counts read from the robots' poses. Prints one line per iteration and a Robotarium-style check of the run, and writes a video.",
         epilog="Exit status: 0 target reached, 1 not reached, 2 bad input, 3 video rendering unavailable, "
                "130/143 interrupted by SIGINT/SIGTERM (no partial video is left), 74 the video could not be "
                "written, 70 internal error.")
@@ -94,18 +123,34 @@ class _Filming:
 
 
 def check_experiment(args: argparse.Namespace):
-    """``(policy, initial counts)`` of the parsed experiment options, checked (bad values: ValueError) without
-    importing MuJoCo (the video's GL backend must be chosen first)."""
+    """``(policy, initial counts, ArenaGrid)`` of the parsed experiment options, checked (bad values: ValueError
+    with one line) without importing MuJoCo (the video's GL backend must be chosen first)."""
     policy = load_policy(args.policy)
-    graph = policy.task.graph
-    if graph.shape != (2, 2):
-        raise ValueError(f"policy {args.policy!r} is for graph {graph!r}; the testbed is a 2x2 grid")
-    initial = np.array(args.initial)
-    if initial.shape != (4,) or np.any(initial < 0) or not 1 <= initial.sum() <= 10:
-        raise ValueError(f"--initial {','.join(map(str, args.initial))}: give 4 robot counts >= 0 summing to "
-                         f"1..10, e.g. 4,1,1,4")
-    graph.rates(args.beta)  # a bad beta is reported before anything starts
-    return policy, initial
+    task = policy.task
+    shape = task.graph.shape
+    if shape is None:
+        raise ValueError(f"policy {args.policy!r} is for a general graph {task.graph!r}; the testbed is a grid")
+    if args.grid is not None and tuple(args.grid) != shape:
+        raise ValueError(f"--grid {args.grid[0]}x{args.grid[1]}: policy {args.policy!r} is for the "
+                         f"{shape[0]}x{shape[1]} grid")
+    if shape[0] > MAX_GRID[0] or shape[1] > MAX_GRID[1]:
+        raise ValueError(f"policy {args.policy!r} is for the {shape[0]}x{shape[1]} grid; the testbed takes grids up "
+                         f"to {MAX_GRID[0]}x{MAX_GRID[1]}")
+    n = task.n_agents
+    if args.robots is not None and args.robots != n:
+        raise ValueError(f"--robots {args.robots}: policy {args.policy!r} is for N={n} robots")
+    grid = ArenaGrid(shape[0], shape[1], *args.arena)
+    grid.check_fleet(n)
+    initial = task.initial_counts if args.initial is None else np.array(args.initial)
+    text = ",".join(map(str, initial.tolist()))
+    if initial.shape != (grid.n_cells,) or np.any(initial < 0):
+        raise ValueError(f"--initial {text}: give {grid.n_cells} robot counts >= 0, one per cell of the "
+                         f"{shape[0]}x{shape[1]} grid")
+    if initial.sum() != n:
+        raise ValueError(f"--initial {text} places N={int(initial.sum())} robots; policy {args.policy!r} is for "
+                         f"N={n}")
+    task.graph.rates(args.beta)  # a bad beta is reported before anything starts
+    return policy, initial, grid
 
 
 def build_supervisor(args: argparse.Namespace, checked=None):
@@ -113,10 +158,10 @@ def build_supervisor(args: argparse.Namespace, checked=None):
     :func:`check_experiment` returned for them, else it is called)."""
     from robotherd.supervisor import Supervisor, SupervisorConfig
 
-    policy, initial = checked if checked is not None else check_experiment(args)
+    policy, initial, grid = checked if checked is not None else check_experiment(args)
     config = SupervisorConfig(beta=args.beta, epsilon=args.epsilon, max_iterations=args.max_iterations,
                               seed=args.seed, mu=args.mu)
-    return Supervisor(policy, initial, config)
+    return Supervisor(policy, initial, config, grid)
 
 
 def _check_video_length(args) -> None:
@@ -143,7 +188,7 @@ def main(argv=None) -> int:
         from robotherd import render
 
         video = args.video or RENDERS / f"{_policy_label(args.policy)}.mp4"
-        size = render.parse_size(args.size)
+        size = render.parse_size(args.size, render.arena_aspect(*args.arena))
         files.check_output(video, "--video", (".mp4",))
         try:
             render.choose_gl_backend()

@@ -28,12 +28,12 @@ import numpy as np
 
 from robotherd.files import commit, discard, temporary_beside
 
-__all__ = ["RenderError", "VideoRecorder", "choose_gl_backend", "parse_size"]
+__all__ = ["RenderError", "VideoRecorder", "arena_aspect", "choose_gl_backend", "parse_size"]
 
 _PROBE = "import mujoco; c = mujoco.GLContext(16, 16); c.make_current(); c.free()"
 _INSTALL_HINT = ("install Mesa's EGL (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri) or OSMesa "
                  "(apt-get install libosmesa6), or run with --no-video")
-_ARENA_ASPECT = 3.3 / 2.3  # width / height of the arena with its walls and a small margin
+_FRAME_MARGIN = (0.1, 0.3)  # m added to the arena's width and height in the picture: the walls and a margin
 _RED = (214, 39, 40)
 _BLUE = (31, 119, 180)
 
@@ -59,17 +59,23 @@ def choose_gl_backend() -> str:
     raise RenderError(f"off-screen rendering could not start with {tried}; {_INSTALL_HINT}")
 
 
-def parse_size(text: str) -> tuple[int, int]:
-    """``"1280x720"`` -> (1280, 720); both even, the height >= 90, and room beside the arena for the panel."""
+def arena_aspect(width: float = 3.2, height: float = 2.0) -> float:
+    """Width / height of the picture of a ``width x height`` m arena with its walls and a margin."""
+    return (width + _FRAME_MARGIN[0]) / (height + _FRAME_MARGIN[1])
+
+
+def parse_size(text: str, aspect: float = arena_aspect()) -> tuple[int, int]:
+    """``"1280x720"`` -> (1280, 720); both even, the height >= 90, and room for the panel beside an arena picture
+    of ``aspect`` (:func:`arena_aspect`)."""
     try:
         width, height = (int(part) for part in text.lower().split("x"))
     except ValueError:
         raise ValueError(f"size {text!r} is not WIDTHxHEIGHT, e.g. 1280x720") from None
     if height < 90 or width % 2 or height % 2:
         raise ValueError(f"size {text!r}: width and height must be even and the height at least 90 pixels")
-    if width < _ARENA_ASPECT * height * 1.15:
+    if width < aspect * height * 1.15:
         raise ValueError(f"size {text!r} leaves no room for the panel beside the arena; use a width of at least "
-                         f"{int(np.ceil(_ARENA_ASPECT * height * 1.15))} for that height (e.g. 16:9)")
+                         f"{int(np.ceil(aspect * height * 1.15))} for that height (e.g. 16:9)")
     return width, height
 
 
@@ -99,7 +105,8 @@ class VideoRecorder:
         self.target = np.asarray(target, dtype=float)
         self.count, self.fps, self.speed, self.hold = count, fps, speed, hold
         self.width, self.height = size
-        self.arena_width = min(self.width, 2 * int(round(_ARENA_ASPECT * self.height / 2)))
+        grid = testbed.grid
+        self.arena_width = min(self.width, 2 * int(round(arena_aspect(grid.width, grid.height) * self.height / 2)))
         model = testbed.model
         samples, model.vis.quality.offsamples = model.vis.quality.offsamples, 0  # read once, by the GL context
         try:
@@ -109,7 +116,7 @@ class VideoRecorder:
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
                      mujoco.mjtRndFlag.mjRND_SKYBOX):
             self._renderer.scene.flags[flag] = 0
-        self._camera = self._top_view(mujoco, model, testbed.data)
+        self._camera = self._top_view(mujoco, model, testbed.data, grid.height + _FRAME_MARGIN[1])
         self._temp = temporary_beside(self.path, ".mp4")  # ffmpeg writes it; close() renames it
         self._writer = imageio.get_writer(self._temp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
                                           pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="error",
@@ -121,15 +128,16 @@ class VideoRecorder:
         self.rendered = 0
 
     @staticmethod
-    def _top_view(mujoco, model, data):
-        """A free camera straight down over the ``top`` camera's spot, at the distance that fits the arena."""
+    def _top_view(mujoco, model, data, picture_height: float):
+        """A free camera straight down over the ``top`` camera's spot, at the distance that fits
+        ``picture_height`` m (the arena's height, its walls and a margin) into the frame."""
         mujoco.mj_forward(model, data)
         top = model.camera("top").id
         camera = mujoco.MjvCamera()
         camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         camera.lookat[:] = (data.cam_xpos[top][0], data.cam_xpos[top][1], 0.0)
         camera.elevation, camera.azimuth = -90.0, 90.0
-        half_height = 2.3 / 2  # the arena's 2 m plus the walls and a margin, m
+        half_height = picture_height / 2
         camera.distance = half_height / np.tan(np.deg2rad(model.vis.global_.fovy) / 2)
         return camera
 
@@ -167,6 +175,7 @@ class VideoRecorder:
         scale = h / 720
         font = _font(max(10, int(22 * scale)))
         small = _font(max(8, int(16 * scale)))
+        tiny = _font(max(8, int(16 * scale * min(1.0, 6 / len(counts)))))  # bar labels: the bars narrow with M
         pad = int(12 * scale)
         label = status.action + (" (epsilon)" if status.random else "")
         draw.text((x0 + pad, pad), f"k = {status.k}", fill="black", font=font)
@@ -181,8 +190,8 @@ class VideoRecorder:
                 bx = x + slot * (0.1 + 0.4 * k)
                 draw.rectangle([bx, base - (base - top) * value, bx + slot * 0.38, base], fill=colour)
             draw.text((x + slot * 0.5, base - (base - top) * fractions[v] - int(20 * scale)), str(counts[v]),
-                      fill=_BLUE, font=small)
-            draw.text((x + slot * 0.4, base + int(6 * scale)), str(v), fill="black", font=small)
+                      fill=_BLUE, font=tiny)
+            draw.text((x + slot * 0.4, base + int(6 * scale)), str(v), fill="black", font=tiny)
         draw.line([x0 + pad, base, x0 + w - pad, base], fill="black", width=max(1, int(2 * scale)))
         legend = base + int(24 * scale)
         draw.text((x0 + pad, min(legend, h - int(18 * scale))), "target", fill=_RED, font=small)

@@ -3,7 +3,7 @@
 One iteration ``k`` (design.md, "One herding iteration on the testbed"):
 
 1. the robots have settled; each robot is counted in the cell that contains its centre, read from MuJoCo;
-2. the state ``(F_0..F_3, leader)`` is built from those counts and the policy picks an action (greedy, or
+2. the state ``(F_0..F_{M-1}, leader)`` is built from those counts and the policy picks an action (greedy, or
    epsilon-greedy with the random action marked);
 3. a move glides the projected leader (blue) to the neighbouring cell's centre in ``leader_move_time`` simulated
    seconds; a move off the grid leaves it in place. On Stay the leader turns red, and each robot in its cell is
@@ -31,56 +31,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from robotherd.barriers import ARENA
-from robotherd.graph import Graph, grid
+from robotherd.arena import ArenaGrid
 from robotherd.policy import Policy
 from robotherd.task import HerdingTask
-from robotherd.testbed import CONTROL_PERIOD, DriveReport, Testbed, cell_slots
+from robotherd.testbed import CONTROL_PERIOD, DriveReport, Testbed
 
-__all__ = ["ArenaGrid", "IterationRecord", "RunResult", "Status", "Supervisor", "SupervisorConfig"]
-
-
-@dataclass(frozen=True)
-class ArenaGrid:
-    """The arena split into a ``rows x cols`` grid of equal cells, numbered row-major from the top-left.
-
-    With the default arena x in [-1.6, 1.6] m, y in [-1, 1] m and 2x2 cells: cell 0 is x < 0, y > 0 (top left),
-    1 top right, 2 bottom left, 3 bottom right; a centre on a split line belongs to the right / lower cell.
-    """
-
-    rows: int = 2
-    cols: int = 2
-    arena: tuple[float, float, float, float] = ARENA
-
-    @property
-    def n_cells(self) -> int:
-        return self.rows * self.cols
-
-    def bounds(self, cell: int) -> tuple[float, float, float, float]:
-        """``(x_min, x_max, y_min, y_max)`` of ``cell``, m."""
-        x0, x1, y0, y1 = self.arena
-        r, c = divmod(cell, self.cols)
-        w, h = (x1 - x0) / self.cols, (y1 - y0) / self.rows
-        return x0 + c * w, x0 + (c + 1) * w, y1 - (r + 1) * h, y1 - r * h
-
-    def centre(self, cell: int) -> np.ndarray:
-        x0, x1, y0, y1 = self.bounds(cell)
-        return np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-
-    def cell_of(self, points: np.ndarray) -> np.ndarray:
-        """The cell (int, (n,)) containing each point of ``points`` (n, >=2), m; points outside clip to the edge."""
-        x0, x1, y0, y1 = self.arena
-        c = np.clip(np.floor((points[:, 0] - x0) / (x1 - x0) * self.cols), 0, self.cols - 1).astype(np.int64)
-        r = np.clip(np.floor((y1 - points[:, 1]) / (y1 - y0) * self.rows), 0, self.rows - 1).astype(np.int64)
-        # On a split line y = y1 - r h the point belongs to the lower cell: floor already gives it to row r.
-        return r * self.cols + c
-
-    def counts(self, points: np.ndarray) -> np.ndarray:
-        """Robots per cell (int64, (n_cells,)) from their centres."""
-        return np.bincount(self.cell_of(points), minlength=self.n_cells)
-
-    def graph(self) -> Graph:
-        return grid(self.rows, self.cols)
+__all__ = ["IterationRecord", "RunResult", "Status", "Supervisor", "SupervisorConfig"]
 
 
 @dataclass(frozen=True)
@@ -186,18 +142,19 @@ class Supervisor:
         policy: a trained policy for this grid (its D and target are used; its own N need not be the robots').
         initial_counts: robots per cell at the start.
         config: the experiment's settings.
-        grid_: the arena's cells (default 2x2).
+        grid: the arena and its cells (default: the 2x2 grid of the 3.2 m x 2.0 m arena); every cell must have a
+            slot for each robot (ValueError naming the capacity otherwise).
     """
 
     def __init__(self, policy: Policy, initial_counts, config: SupervisorConfig = SupervisorConfig(),
-                 grid_: ArenaGrid = ArenaGrid()):
-        if policy.task.graph != grid_.graph():
+                 grid: ArenaGrid = ArenaGrid()):
+        if policy.task.graph != grid.graph():
             raise ValueError(f"policy is for graph {policy.task.graph!r}; the testbed's cells form "
-                             f"{grid_.graph()!r}")
+                             f"{grid.graph()!r}")
         counts = np.asarray(initial_counts)
         n = int(counts.sum()) if counts.ndim == 1 else 0
-        if counts.shape != (grid_.n_cells,) or n < 1 or np.any(counts < 0):
-            raise ValueError(f"initial counts {counts.tolist()} must be {grid_.n_cells} whole numbers >= 0 "
+        if counts.shape != (grid.n_cells,) or n < 1 or np.any(counts < 0):
+            raise ValueError(f"initial counts {counts.tolist()} must be {grid.n_cells} whole numbers >= 0 "
                              f"with at least one robot")
         if not 0 <= config.epsilon <= 1:
             raise ValueError(f"epsilon is {config.epsilon!r}; it must be in [0, 1]")
@@ -207,17 +164,17 @@ class Supervisor:
         # The task of the robots: N robots, the policy's target, D and graph; beta and the stop rule are ours.
         self.task = HerdingTask(base.graph, config.beta, n, tuple(counts / n), tuple(base.target_fractions),
                                 base.D, config.mu if config.mu is not None else base.mu, config.mu is None)
-        self.policy, self.config, self.grid = policy, config, grid_
+        self.policy, self.config, self.grid = policy, config, grid
         self.rng = np.random.default_rng(config.seed)
-        self.slots = [cell_slots(*grid_.bounds(v), n=n) for v in range(grid_.n_cells)]
-        self.cell = np.repeat(np.arange(grid_.n_cells), counts)  # assigned cell of each robot
+        self.slots = grid.slots(n)  # ValueError naming the capacity if a cell cannot hold the whole fleet
+        self.cell = np.repeat(np.arange(grid.n_cells), counts)  # assigned cell of each robot
         self.slot = np.empty(n, dtype=np.int64)
-        for v in range(grid_.n_cells):
+        for v in range(grid.n_cells):
             robots = np.flatnonzero(self.cell == v)
             self.slot[robots] = self.rng.choice(n, size=len(robots), replace=False)
         headings = self.rng.uniform(-np.pi, np.pi, size=n)
-        self.testbed = Testbed(n_robots=n, initial=np.column_stack([self._goals(), headings]))
-        self.leader = int(self.rng.integers(grid_.n_cells))
+        self.testbed = Testbed(n_robots=n, initial=np.column_stack([self._goals(), headings]), grid=grid)
+        self.leader = int(self.rng.integers(grid.n_cells))
         self.status = Status()
 
     def _goals(self) -> np.ndarray:

@@ -30,13 +30,15 @@ and measures, at every period, what the Robotarium judges:
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable
 
 import mujoco
 import numpy as np
 
-from robotherd.barriers import ARENA, BarrierCertificate, BarrierConfig
+from robotherd.arena import DEFAULT_SIZE, ArenaGrid
+from robotherd.barriers import BarrierCertificate, BarrierConfig
 from robotherd.control import (PROJECTION_DISTANCE, WHEEL_SPEED_LIMIT, position_controller, projected_points,
                                right_hand_rule, saturate_wheels)
 from robotherd.files import package_data
@@ -45,11 +47,9 @@ __all__ = [
     "MJCF_DIR",
     "CONTROL_PERIOD",
     "BODY_RADIUS",
-    "MAX_ROBOTS",
     "DriveConfig",
     "DriveReport",
     "Testbed",
-    "cell_slots",
     "build_model",
 ]
 
@@ -59,8 +59,8 @@ CONTROL_PERIOD = 0.033
 """Control period, s."""
 BODY_RADIUS = 0.055
 """Radius of a robot's round body, m."""
-MAX_ROBOTS = 40
-"""Most robots the default placement (a lattice of 8 x 5 spots 0.4 m apart) can hold."""
+PLACEMENT_SPACING = 0.4
+"""Spacing of the default placement's lattice, m (8 x 5 spots in the 3.2 m x 2.0 m arena, 0.2 m from its edges)."""
 COLLISION_OFFSET = 0.025
 """The Robotarium's collision rule moves each centre this far forward along its heading, m ..."""
 COLLISION_DISTANCE = 0.135
@@ -71,48 +71,54 @@ LEADER_COLORS = {"stay": (0.9, 0.12, 0.1, 0.85), "move": (0.2, 0.35, 0.95, 0.85)
 """RGBA of the projected leader disc while it executes Stay and while it moves."""
 
 
-def build_model(initial: np.ndarray) -> mujoco.MjModel:
-    """Compile the scene with one robot attached per row of ``initial`` (x m, y m, heading rad)."""
+CELL_TINTS = ((0.95, 0.85, 0.65, 1.0), (0.7, 0.88, 0.72, 1.0), (0.7, 0.8, 0.95, 1.0), (0.9, 0.75, 0.85, 1.0))
+"""RGBA of the projected cell tints: cell (r, c) gets ``CELL_TINTS[2 (r % 2) + c % 2]``, so neighbours differ."""
+_WALL = 0.02
+"""Half thickness of the walls, m (they stand just outside the arena)."""
+_LINE = 0.006
+"""Half width of the projected grid lines, m."""
+
+
+def _add_arena(scene: mujoco.MjSpec, grid: ArenaGrid) -> None:
+    """Walls, cell tints, grid lines, the visible floor and the cameras' height for ``grid``'s arena."""
+    x0, x1, y0, y1 = grid.arena
+    hw, hh = grid.width / 2, grid.height / 2
+    body = scene.worldbody
+    wall, cell, line = (scene.find_default(name) for name in ("wall", "cell", "line"))
+    for name, pos, size in (("east", (x1 + _WALL, 0), (_WALL, hh + 2 * _WALL)),
+                            ("west", (x0 - _WALL, 0), (_WALL, hh + 2 * _WALL)),
+                            ("north", (0, y1 + _WALL), (hw, _WALL)), ("south", (0, y0 - _WALL), (hw, _WALL))):
+        body.add_geom(wall, name=f"wall_{name}", pos=[*pos, 0.025], size=[*size, 0.025])
+    cw, ch = grid.cell_size
+    for v in range(grid.n_cells):
+        r, c = divmod(v, grid.cols)
+        body.add_geom(cell, name=f"cell{v}", pos=[*grid.centre(v), 0.0002], size=[cw / 2, ch / 2, 0.0002],
+                      rgba=CELL_TINTS[2 * (r % 2) + c % 2])
+    for c in range(1, grid.cols):
+        body.add_geom(line, name=f"line_x{c}", pos=[x0 + c * cw, 0, 0.0004], size=[_LINE, hh, 0.0004])
+    for r in range(1, grid.rows):
+        body.add_geom(line, name=f"line_y{r}", pos=[0, y1 - r * ch, 0.0004], size=[hw, _LINE, 0.0004])
+    for name, pos, size in (("east", (x1 - _LINE, 0), (_LINE, hh)), ("west", (x0 + _LINE, 0), (_LINE, hh)),
+                            ("north", (0, y1 - _LINE), (hw, _LINE)), ("south", (0, y0 + _LINE), (hw, _LINE))):
+        body.add_geom(line, name=f"line_{name}", pos=[*pos, 0.0004], size=[*size, 0.0004])
+    floor = scene.geom("floor_visual")
+    floor.size = [hw + 0.6, hh + 0.6, floor.size[2]]
+    scale = max(grid.width / DEFAULT_SIZE[0], grid.height / DEFAULT_SIZE[1])
+    for camera in ("top", "perspective"):
+        scene.camera(camera).pos = np.asarray(scene.camera(camera).pos) * scale
+
+
+def build_model(initial: np.ndarray, grid: ArenaGrid = ArenaGrid()) -> mujoco.MjModel:
+    """Compile the scene for ``grid``'s arena with one robot attached per row of ``initial`` (x m, y m, heading
+    rad)."""
     scene = mujoco.MjSpec.from_file(str(MJCF_DIR / "scene.xml"))
+    _add_arena(scene, grid)
     robot = mujoco.MjSpec.from_file(str(MJCF_DIR / "robot.xml"))
     for i, (x, y, heading) in enumerate(initial):
         frame = scene.worldbody.add_frame(pos=[x, y, 0.0],
                                           quat=[np.cos(heading / 2), 0.0, 0.0, np.sin(heading / 2)])
         scene.attach(robot.copy(), prefix=f"robot{i}/", frame=frame)
     return scene.compile()
-
-
-def cell_slots(xmin: float, xmax: float, ymin: float, ymax: float, n: int = 10, edge_margin: float = 0.12,
-               min_spacing: float = 0.25) -> np.ndarray:
-    """Goal slots for up to ``n`` robots inside the cell ``[xmin, xmax] x [ymin, ymax]`` (m), as (n, 2).
-
-    Slots lie on a ``cols x rows`` lattice over the cell shrunk by ``edge_margin`` (so a robot parked there is
-    clearly inside the cell and, at an arena edge, its projected point is within the barrier's boundary); the
-    lattice with the largest spacing is chosen. The spacing must reach ``min_spacing`` (default 0.25 m > r + 2 d =
-    0.22 m: two parked robots never press on each other's barrier, whatever their headings). Slots are ordered
-    row by row from the top-left. For the 1.6 m x 1.0 m cells and n = 10 this is 5 x 2 slots 0.34 m x 0.76 m apart.
-    """
-    if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
-    width, height = xmax - xmin - 2 * edge_margin, ymax - ymin - 2 * edge_margin
-    if width < 0 or height < 0:
-        raise ValueError(f"cell [{xmin}, {xmax}] x [{ymin}, {ymax}] is smaller than twice edge_margin={edge_margin}")
-    best = None
-    for cols in range(1, n + 1):
-        rows = -(-n // cols)
-        dx = width / (cols - 1) if cols > 1 else np.inf
-        dy = height / (rows - 1) if rows > 1 else np.inf
-        spacing = min(dx, dy)
-        if best is None or spacing > best[0]:
-            best = (spacing, cols, rows)
-    spacing, cols, rows = best
-    if spacing < min_spacing:
-        raise ValueError(f"{n} slots do not fit in cell [{xmin}, {xmax}] x [{ymin}, {ymax}] at spacing >= "
-                         f"{min_spacing} m (best {spacing:.3f} m)")
-    xs = np.linspace(xmin + edge_margin, xmax - edge_margin, cols) if cols > 1 else np.array([(xmin + xmax) / 2])
-    ys = np.linspace(ymax - edge_margin, ymin + edge_margin, rows) if rows > 1 else np.array([(ymin + ymax) / 2])
-    grid = np.array([(x, y) for y in ys for x in xs])
-    return grid[:n]
 
 
 @dataclass(frozen=True)
@@ -169,9 +175,11 @@ class Testbed:
 
     | argument | meaning |
     | --- | --- |
-    | ``n_robots`` | 1 .. MAX_ROBOTS |
+    | ``n_robots`` | >= 1 (with the default placement at most its lattice's spots: 40 in the default arena) |
     | ``seed`` | seeds the default placement (an ``int`` or a ``numpy.random.Generator``) |
     | ``initial`` | (n, 3) poses x m, y m, heading rad; None: seeded placement on a lattice, random headings |
+    | ``grid`` | the arena and its cells (:class:`robotherd.arena.ArenaGrid`): walls, projections, and the region the
+      barrier keeps the robots in (it replaces ``barrier.arena``) |
     | ``barrier`` | BarrierConfig of the certificate |
     | ``drive`` | DriveConfig of ``drive_to`` |
     | ``solver`` | None: warm-started OSQP; a qpsolvers solver name: that solver from scratch each period |
@@ -183,15 +191,17 @@ class Testbed:
 
     def __init__(self, n_robots: int = 10, seed: int | np.random.Generator = 0, initial: np.ndarray | None = None,
                  barrier: BarrierConfig = BarrierConfig(), drive: DriveConfig = DriveConfig(),
-                 solver: str | None = None):
-        if not isinstance(n_robots, (int, np.integer)) or not 1 <= n_robots <= MAX_ROBOTS:
-            raise ValueError(f"n_robots must be an integer in 1..{MAX_ROBOTS}, got {n_robots!r}")
+                 solver: str | None = None, grid: ArenaGrid = ArenaGrid()):
+        if not isinstance(n_robots, (int, np.integer)) or n_robots < 1:
+            raise ValueError(f"n_robots must be an integer >= 1, got {n_robots!r}")
         self.n_robots = int(n_robots)
+        self.grid = grid
+        self.arena = grid.arena
         self.drive_config = drive
         if initial is None:
             initial = self._default_placement(np.random.default_rng(seed))
         self.initial = self._check_initial(initial)
-        self._model = build_model(self.initial)
+        self._model = build_model(self.initial, grid)
         self._data = mujoco.MjData(self._model)
         m = self._model
         self.substeps = int(round(CONTROL_PERIOD / m.opt.timestep))
@@ -201,13 +211,20 @@ class Testbed:
         self._actuators = np.array([[m.actuator(f"{r}/left").id, m.actuator(f"{r}/right").id] for r in names])
         self._leader = m.body("leader").mocapid[0]
         self._leader_geom = m.geom("leader").id
-        self.barrier = BarrierCertificate(self.n_robots, barrier, solver)
+        self.barrier = BarrierCertificate(self.n_robots, dataclasses.replace(barrier, arena=self.arena), solver)
         self.reset()
 
     # -- set-up and checks ------------------------------------------------------------------------------------
 
     def _default_placement(self, rng: np.random.Generator) -> np.ndarray:
-        spots = np.array([(x, y) for x in np.linspace(-1.4, 1.4, 8) for y in np.linspace(-0.8, 0.8, 5)])
+        x0, x1, y0, y1 = self.arena
+        columns, rows = (int(np.floor((size - PLACEMENT_SPACING) / PLACEMENT_SPACING + 1e-9)) + 1
+                         for size in (x1 - x0, y1 - y0))
+        spots = np.array([(x, y) for x in np.linspace(x0 + 0.2, x1 - 0.2, columns)
+                          for y in np.linspace(y0 + 0.2, y1 - 0.2, rows)])
+        if self.n_robots > len(spots):
+            raise ValueError(f"n_robots={self.n_robots}: the default placement holds at most {len(spots)} robots in "
+                             f"this arena; give initial poses")
         chosen = rng.choice(len(spots), size=self.n_robots, replace=False)
         headings = rng.uniform(-np.pi, np.pi, size=self.n_robots)
         return np.column_stack([spots[chosen], headings])
@@ -222,9 +239,8 @@ class Testbed:
         self._check_separation(initial[:, :2], MIN_START_SEPARATION, "initial")
         return initial
 
-    @staticmethod
-    def _check_inside(points: np.ndarray, margin: float, what: str) -> None:
-        x_lo, x_hi, y_lo, y_hi = ARENA
+    def _check_inside(self, points: np.ndarray, margin: float, what: str) -> None:
+        x_lo, x_hi, y_lo, y_hi = self.arena
         outside = ((points[:, 0] < x_lo + margin) | (points[:, 0] > x_hi - margin)
                    | (points[:, 1] < y_lo + margin) | (points[:, 1] > y_hi - margin))
         if outside.any():
@@ -342,7 +358,7 @@ class Testbed:
         c = self.drive_config
         start, failures_before = self.time, self.barrier.failures
         i, j = np.triu_indices(self.n_robots, k=1)
-        x_lo, x_hi, y_lo, y_hi = ARENA
+        x_lo, x_hi, y_lo, y_hi = self.arena
         min_distance, collisions, violations, saturations, steps = np.inf, 0, 0, 0, 0
         while True:
             poses = self.poses()

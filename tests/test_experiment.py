@@ -134,20 +134,32 @@ def test_a_signal_mid_run_removes_the_partial_video(tmp_path, sig):
 
 
 def test_strict_refuses_another_task_before_the_run(tmp_path):
-    run = experiment("--policy", "sarsa", "--beta", "0.2", "--initial", "3,1,1,3", "--mu", "0.01", "--no-video",
-                     "--strict")
+    run = experiment("--policy", "sarsa", "--beta", "0.2", "--initial", "3,2,2,3", "--mu", "0.01", "--no-video",
+                     "--strict")  # another N is refused with or without --strict (test_task_mismatches_exit_2)
     assert run.returncode == 2 and run.stdout == "" and run.stderr.count("\n") == 1
-    assert "beta=0.2 (trained at 0.1); N=8 (trained at 10); MSE < 0.01 (trained to exact" in run.stderr
+    assert "beta=0.2 (trained at 0.1); MSE < 0.01 (trained to exact" in run.stderr
 
 
-def test_policy_for_another_graph_exits_2(other_graph_policy, tmp_path):
-    run = experiment("--policy", str(other_graph_policy), "--no-video", cwd=tmp_path)
-    assert run.returncode == 2 and "2x2 grid" in run.stderr and run.stderr.count("\n") == 1
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--grid", "2x2"), "line.npz' is for the 1x4 grid"),
+        (("--robots", "12"), "line.npz' is for N=10 robots"),
+        (("--initial", "4,1,1"), "--initial 4,1,1: give 4 robot counts"),
+        (("--arena", "1.6x0.6"), "10 robots do not fit the 1x4 grid in a 1.6 x 0.6 m arena: a cell's goal slots hold "
+                                 "at most 2 robots"),
+        (("--arena", "3x-2"), "the arena's width and height must be positive"),
+    ],
+)
+def test_task_mismatches_exit_2(other_graph_policy, tmp_path, args, message):
+    run = experiment("--policy", str(other_graph_policy), "--no-video", *args, cwd=tmp_path)
+    assert run.returncode == 2 and message in run.stderr and run.stderr.count("\n") == 1, run.stderr
 
 
 def test_help():
     run = experiment("--help")
     assert run.returncode == 0
-    for option in ("--policy", "--seed", "--beta", "--epsilon", "--max-iterations", "--initial", "--video",
+    for option in ("--policy", "--seed", "--beta", "--epsilon", "--max-iterations", "--initial", "--grid", "--robots",
+                   "--arena", "--video",
                    "--no-video", "--json", "--speed", "--size"):
         assert option in run.stdout

@@ -4,6 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from robotherd.arena import ArenaGrid
 from robotherd.testbed import MJCF_DIR, Testbed
 
 
@@ -53,8 +54,8 @@ def test_casters_are_frictionless_against_the_floor():
 
 
 def test_scene_projections_are_visual_only_and_cameras_exist():
-    model = mujoco.MjModel.from_xml_path(str(MJCF_DIR / "scene.xml"))
-    visual = [f"cell{k}" for k in range(4)] + ["line_x0", "line_y0", "leader"]
+    model = Testbed(n_robots=1, grid=ArenaGrid(3, 4)).model
+    visual = [f"cell{k}" for k in range(12)] + ["line_x1", "line_x3", "line_y2", "line_north", "leader"]
     for name in visual:
         geom = model.geom(name)
         assert geom.contype[0] == 0 and geom.conaffinity[0] == 0, name

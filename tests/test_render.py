@@ -50,7 +50,8 @@ def testbed():
 
 
 def test_recorder_frames_follow_simulated_time(testbed, tmp_path):
-    from robotherd.supervisor import ArenaGrid, Status
+    from robotherd.arena import ArenaGrid
+    from robotherd.supervisor import Status
 
     path = tmp_path / "clip.mp4"
     recorder = render.VideoRecorder(testbed, path, [0.25] * 4, ArenaGrid().counts, size=(320, 180), speed=2.0,
@@ -69,7 +70,8 @@ def test_recorder_frames_follow_simulated_time(testbed, tmp_path):
 
 
 def test_abort_leaves_no_file(testbed, tmp_path):
-    from robotherd.supervisor import ArenaGrid, Status
+    from robotherd.arena import ArenaGrid
+    from robotherd.supervisor import Status
 
     recorder = render.VideoRecorder(testbed, tmp_path / "x.mp4", [0.25] * 4, ArenaGrid().counts, size=(320, 180))
     recorder(testbed, Status())

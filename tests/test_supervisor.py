@@ -4,19 +4,9 @@ import mujoco
 import numpy as np
 import pytest
 
+from robotherd.arena import ArenaGrid
 from robotherd.policy import load_policy
-from robotherd.supervisor import ArenaGrid, Supervisor, SupervisorConfig
-from robotherd.testbed import cell_slots
-
-
-def test_arena_grid_cells():
-    g = ArenaGrid()
-    points = np.array([[-0.8, 0.5], [0.8, 0.5], [-0.8, -0.5], [0.8, -0.5], [0.0, 0.0], [-1.59, 0.99]])
-    np.testing.assert_array_equal(g.cell_of(points), [0, 1, 2, 3, 3, 0])
-    assert g.bounds(1) == (0.0, 1.6, 0.0, 1.0) and g.bounds(2) == (-1.6, 0.0, -1.0, 0.0)
-    np.testing.assert_array_equal(g.counts(points), [2, 1, 1, 2])
-    for v in range(4):  # every slot of a cell lies in that cell
-        np.testing.assert_array_equal(g.cell_of(cell_slots(*g.bounds(v), n=10)), v)
+from robotherd.supervisor import Supervisor, SupervisorConfig
 
 
 @pytest.mark.parametrize("name, seed", [("sarsa", 0), ("sarsa", 1), ("qlearning", 0), ("qlearning", 2)])

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from robotherd import testbed as tb
+from robotherd.arena import ArenaGrid, cell_slots
 from robotherd.barriers import BarrierConfig
 from robotherd.control import AXLE_LENGTH, WHEEL_RADIUS
 
@@ -63,7 +64,7 @@ def test_two_rows_swap_sides_head_on():
 
 def test_twenty_seeded_random_goal_assignments():
     rng = np.random.default_rng(2024)
-    slots = np.vstack([tb.cell_slots(*cell) for cell in CELLS])
+    slots = np.vstack([cell_slots(*cell) for cell in CELLS])
     testbed = tb.Testbed(seed=7)
     for _ in range(20):
         goals = slots[rng.choice(len(slots), size=10, replace=False)]
@@ -72,7 +73,7 @@ def test_twenty_seeded_random_goal_assignments():
 
 def test_ten_robots_pack_into_one_cell():
     testbed = tb.Testbed(seed=1)
-    report = testbed.drive_to(tb.cell_slots(*CELLS[3], n=10), timeout=60.0)
+    report = testbed.drive_to(cell_slots(*CELLS[3], n=10), timeout=60.0)
     assert_safe_arrival(report)
 
 
@@ -80,7 +81,7 @@ def test_same_seed_same_trajectory():
     def trajectory(seed):
         testbed = tb.Testbed(seed=seed)
         rng = np.random.default_rng(seed)
-        slots = np.vstack([tb.cell_slots(*cell) for cell in CELLS])
+        slots = np.vstack([cell_slots(*cell) for cell in CELLS])
         testbed.drive_to(slots[rng.choice(len(slots), size=10, replace=False)], timeout=4.0)
         return testbed.poses()
 
@@ -92,7 +93,7 @@ def test_injected_solver_failure_stops_the_robots_and_is_reported(monkeypatch):
     testbed = tb.Testbed(seed=2)
     monkeypatch.setattr(testbed.barrier, "_solve_osqp", lambda poses, u: np.full((10, 2), np.nan))
     commands = []
-    report = testbed.drive_to(tb.cell_slots(*CELLS[0]), timeout=0.5,
+    report = testbed.drive_to(cell_slots(*CELLS[0]), timeout=0.5,
                               on_step=lambda t: commands.append(t.data.ctrl.copy()))
     assert report.qp_failures == report.steps > 0
     assert np.all(np.array(commands) == 0.0)
@@ -100,7 +101,7 @@ def test_injected_solver_failure_stops_the_robots_and_is_reported(monkeypatch):
 
 def test_unsolved_qp_counts_as_failure_in_drive_to():
     testbed = tb.Testbed(seed=2, barrier=BarrierConfig(max_iter=1))
-    report = testbed.drive_to(tb.cell_slots(*CELLS[0]), timeout=0.2)
+    report = testbed.drive_to(cell_slots(*CELLS[0]), timeout=0.2)
     assert report.qp_failures == report.steps > 0 and not report.arrived.any()
 
 
@@ -121,21 +122,11 @@ def test_poses_leader_and_reset():
     np.testing.assert_allclose(testbed.model.geom("leader").rgba, tb.LEADER_COLORS["move"])
 
 
-def test_cell_slots_fit_ten_robots_inside_a_cell():
-    slots = tb.cell_slots(0.0, 1.6, -1.0, 0.0, n=10)
-    assert slots.shape == (10, 2)
-    assert np.all((slots[:, 0] >= 0.1) & (slots[:, 0] <= 1.5) & (slots[:, 1] >= -0.9) & (slots[:, 1] <= -0.1))
-    gaps = np.linalg.norm(slots[:, None] - slots[None], axis=2) + np.eye(10) * 9
-    assert gaps.min() >= 0.25
-    with pytest.raises(ValueError, match="do not fit"):
-        tb.cell_slots(0.0, 0.5, 0.0, 0.5, n=10)
-
-
 def test_bad_input_is_rejected_with_a_clear_message():
     testbed = tb.Testbed(n_robots=2, initial=spread_out(2))
-    with pytest.raises(ValueError, match=r"n_robots must be an integer in 1\.\.40, got 0"):
+    with pytest.raises(ValueError, match=r"n_robots must be an integer >= 1, got 0"):
         tb.Testbed(n_robots=0)
-    with pytest.raises(ValueError, match="n_robots"):
+    with pytest.raises(ValueError, match="the default placement holds at most 40 robots"):
         tb.Testbed(n_robots=41)
     with pytest.raises(ValueError, match=r"wheel speeds must have shape \(2, 2\)"):
         testbed.set_wheel_speeds(np.zeros(4))
@@ -153,3 +144,13 @@ def test_bad_input_is_rejected_with_a_clear_message():
         tb.Testbed(n_robots=2, initial=np.zeros((2, 2)))
     with pytest.raises(ValueError, match="leader mode"):
         testbed.set_leader_mode("dance")
+
+
+def test_a_larger_arena_moves_walls_and_barrier_boundary():
+    grid = ArenaGrid(3, 3, 4.8, 3.0)
+    testbed = tb.Testbed(n_robots=20, seed=1, grid=grid)
+    assert testbed.barrier.config.arena == (-2.4, 2.4, -1.5, 1.5)
+    assert testbed.model.geom("wall_east").pos[0] == pytest.approx(2.42)
+    assert np.abs(testbed.initial[:, 0]).max() > 1.6  # the default placement uses the room
+    report = testbed.drive_to(np.vstack(grid.slots(20))[::9][:20], timeout=60.0)
+    assert report.success and report.qp_failures == 0

@@ -1,11 +1,12 @@
 <!--
-  The Robotarium-like arena: x in [-1.6, 1.6] m, y in [-1, 1] m, split at x=0 and y=0 into a 2x2 grid of cells of
-  1.6 m x 1.0 m, numbered row-major from the top-left: 0 1 / 2 3.
+  The Robotarium-like arena, whatever its size and grid: the floor, lights, cameras (placed for the default
+  3.2 m x 2.0 m arena, x in [-1.6, 1.6] m, y in [-1, 1] m) and the leader. robotherd.testbed adds, through
+  mujoco.MjSpec, what depends on the arena (robotherd.arena.ArenaGrid): low walls just outside it, the projected cell
+  tints and grid lines of its R x C cells (numbered row-major from the top-left), the visible floor's size and the
+  cameras' height; and the robots, one copy of robot.xml each with the name prefixes robot0/ robot1/ ...
 
-  Physical: the floor and low walls just outside the arena. Projected (visual only, contype=conaffinity=0): the cell
-  tints, the grid lines and the leader disc (a mocap body; its rgba is switched in code, red on Stay, blue while
-  moving). The robots are not in this file: robotherd.testbed loads robot.xml once and attaches copies with the name
-  prefixes robot0/ ... robot9/ through mujoco.MjSpec.
+  Projected (visual only, contype=conaffinity=0): the cell tints, the grid lines and the leader disc (a mocap body;
+  its rgba is switched in code, red on Stay, blue while moving).
 -->
 <mujoco model="robotherd arena">
   <compiler angle="radian" autolimits="true"/>
@@ -45,32 +46,15 @@
     <!-- Floor: contact bit 2 (wheels and casters). The physical floor is a plane in group 3 (not drawn): MuJoCo draws a plane as a fine grid of quads, which
       costs software GL more than the rest of the scene together; the box "floor_visual" (after the cells, so that
       the depth test discards it under them) is what a camera sees. -->
-    <geom name="floor" type="plane" size="2.2 1.6 0.05" group="3" contype="0" conaffinity="2"
+    <geom name="floor" type="plane" size="0 0 0.05" group="3" contype="0" conaffinity="2"
       condim="3" friction="1.0 0.005 0.0001"/>
 
-    <!-- Walls: contact bit 4 (chassis), just outside the arena. -->
-    <geom name="wall_east" class="wall" size="0.02 1.04 0.025" pos="1.62 0 0.025"/>
-    <geom name="wall_west" class="wall" size="0.02 1.04 0.025" pos="-1.62 0 0.025"/>
-    <geom name="wall_north" class="wall" size="1.6 0.02 0.025" pos="0 1.02 0.025"/>
-    <geom name="wall_south" class="wall" size="1.6 0.02 0.025" pos="0 -1.02 0.025"/>
-
-    <!-- Projected cell tints, row-major from the top-left. -->
-    <geom name="cell0" class="cell" pos="-0.8 0.5 0.0002" rgba="0.95 0.85 0.65 1"/>
-    <geom name="cell1" class="cell" pos="0.8 0.5 0.0002" rgba="0.7 0.88 0.72 1"/>
-    <geom name="cell2" class="cell" pos="-0.8 -0.5 0.0002" rgba="0.7 0.8 0.95 1"/>
-    <geom name="cell3" class="cell" pos="0.8 -0.5 0.0002" rgba="0.9 0.75 0.85 1"/>
+    <!-- The walls (contact bit 4, chassis), just outside the arena, the projected cell tints and the grid lines
+      are added by robotherd.testbed for the arena's size and grid (classes "wall", "cell", "line"). -->
 
     <!-- The floor as cameras see it (the physical plane "floor" is not drawn). -->
     <geom name="floor_visual" type="box" size="2.2 1.6 0.001" pos="0 0 -0.001" material="floor" contype="0"
       conaffinity="0" group="1"/>
-
-    <!-- Projected grid lines: the two splits and the arena border. -->
-    <geom name="line_x0" class="line" size="0.006 1.0 0.0004" pos="0 0 0.0004"/>
-    <geom name="line_y0" class="line" size="1.6 0.006 0.0004" pos="0 0 0.0004"/>
-    <geom name="line_east" class="line" size="0.006 1.0 0.0004" pos="1.594 0 0.0004"/>
-    <geom name="line_west" class="line" size="0.006 1.0 0.0004" pos="-1.594 0 0.0004"/>
-    <geom name="line_north" class="line" size="1.6 0.006 0.0004" pos="0 0.994 0.0004"/>
-    <geom name="line_south" class="line" size="1.6 0.006 0.0004" pos="0 -0.994 0.0004"/>
 
     <!-- The projected leader: a disc that robots drive over. -->
     <body name="leader" mocap="true" pos="0 0 0">

@@ -1,0 +1,179 @@
+"""The arena: a W x H m floor centred on the origin, split into an R x C grid of equal cells with goal slots.
+
+The default is the Robotarium's 3.2 m x 2.0 m (x in [-1.6, 1.6] m, y in [-1, 1] m). Cells are numbered row-major from
+the top-left, as the grid graph's vertices (:func:`robotherd.graph.grid`); with the default 2x2 grid cell 0 is
+x < 0, y > 0 (top left), 1 top right, 2 bottom left, 3 bottom right. A robot belongs to the cell that contains its
+centre; a centre on a split line belongs to the right / lower cell.
+
+Goal slots (:func:`cell_slots`): the points a robot sent to a cell parks at. The herding chain can gather every
+robot in one cell, so each cell has a slot for each robot of the fleet; :attr:`ArenaGrid.capacity` is the most
+robots a cell's slots hold (the largest fleet the testbed accepts). Slots keep ``SLOT_MARGIN`` from the cell's
+edges and ``SLOT_SPACING`` between each other, also across a split line (``2 * SLOT_MARGIN >= SLOT_SPACING``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from robotherd.graph import Graph, grid
+
+__all__ = ["DEFAULT_SIZE", "SLOT_MARGIN", "SLOT_SPACING", "ArenaGrid", "cell_slots", "slot_capacity"]
+
+DEFAULT_SIZE = (3.2, 2.0)
+"""Width (x) and height (y) of the Robotarium's arena, m."""
+SLOT_MARGIN = 0.12
+"""Distance from a slot to its cell's edges, m: a parked robot is clearly inside its cell, and at an arena edge its
+projected point (0.025 m ahead of the centre) is inside the barrier's boundary (0.09 m from the edge)."""
+SLOT_SPACING = 0.22
+"""Smallest distance between two slots, m: r + 2 d (0.17 + 2 x 0.025), so two parked robots' projected points are
+at least the barrier's safety radius r apart whatever their headings, and never press on each other's barrier."""
+
+
+def _lattice(width: float, height: float, n: int):
+    """The best layout of ``n`` points in a ``width x height`` rectangle (m): (spacing, rows, per_row, staggered).
+
+    Candidates: ``rows`` rows of ``per_row = ceil(n / rows)`` points, either a rectangular lattice (columns
+    ``width / (per_row - 1)`` apart, rows ``height / (rows - 1)`` apart) or a staggered one (every other row shifted
+    by half a column, columns ``width / (per_row - 1/2)`` apart, so neighbours in adjacent rows are
+    ``hypot(dx / 2, dy)`` apart and rows two apart ``2 dy``). The one with the largest smallest distance wins.
+    """
+    best = (-1.0, 1, n, False)
+    for rows in range(1, n + 1):
+        per_row = -(-n // rows)
+        dy = height / (rows - 1) if rows > 1 else np.inf
+        dx = width / (per_row - 1) if per_row > 1 else np.inf
+        candidates = [(min(dx, dy), rows, per_row, False)]
+        if rows > 1 and per_row > 1:
+            dx = width / (per_row - 0.5)
+            same_column = 2 * dy if rows > 2 else np.inf  # rows r and r + 2 are not shifted against each other
+            candidates.append((min(dx, np.hypot(dx / 2, dy), same_column), rows, per_row, True))
+        for candidate in candidates:
+            if candidate[0] > best[0]:
+                best = candidate
+    return best
+
+
+def cell_slots(xmin: float, xmax: float, ymin: float, ymax: float, n: int = 10, edge_margin: float = SLOT_MARGIN,
+               min_spacing: float = SLOT_SPACING) -> np.ndarray:
+    """Goal slots for ``n`` robots inside the cell ``[xmin, xmax] x [ymin, ymax]`` (m), as (n, 2).
+
+    The slots lie on the lattice of :func:`_lattice` with the largest spacing over the cell shrunk by
+    ``edge_margin``, ordered row by row from the top-left. The spacing must reach ``min_spacing``, else
+    ValueError. For a 1.6 m x 1.0 m cell and n = 10 this is 5 x 2 slots 0.34 m x 0.76 m apart.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    width, height = xmax - xmin - 2 * edge_margin, ymax - ymin - 2 * edge_margin
+    if width < 0 or height < 0:
+        raise ValueError(f"cell [{xmin}, {xmax}] x [{ymin}, {ymax}] is smaller than twice edge_margin={edge_margin}")
+    spacing, rows, per_row, staggered = _lattice(width, height, n)
+    if spacing < min_spacing - 1e-12:
+        raise ValueError(f"{n} slots do not fit in cell [{xmin}, {xmax}] x [{ymin}, {ymax}] at spacing >= "
+                         f"{min_spacing} m (best {spacing:.3f} m)")
+    left, top = xmin + edge_margin, ymax - edge_margin
+    ys = top - np.arange(rows) * (height / (rows - 1)) if rows > 1 else np.array([(ymin + ymax) / 2])
+    if per_row == 1:
+        xs = np.array([(xmin + xmax) / 2])
+    elif staggered:
+        xs = left + np.arange(per_row) * (width / (per_row - 0.5))
+    else:
+        xs = np.linspace(left, xmax - edge_margin, per_row)
+    dx = width / (per_row - 0.5) if staggered else 0.0
+    points = [(x + (dx / 2 if staggered and r % 2 else 0.0), y) for r, y in enumerate(ys) for x in xs]
+    return np.array(points[:n])
+
+
+def slot_capacity(xmin: float, xmax: float, ymin: float, ymax: float, edge_margin: float = SLOT_MARGIN,
+                  min_spacing: float = SLOT_SPACING) -> int:
+    """The most slots :func:`cell_slots` fits in the cell (0 if not even one): the largest ``n`` whose best lattice
+    keeps ``min_spacing``, found by counting up (the best spacing falls as ``n`` grows)."""
+    width, height = xmax - xmin - 2 * edge_margin, ymax - ymin - 2 * edge_margin
+    if width < 0 or height < 0:
+        return 0
+    n = 1
+    while _lattice(width, height, n + 1)[0] >= min_spacing - 1e-12:
+        n += 1
+    return n
+
+
+@dataclass(frozen=True)
+class ArenaGrid:
+    """The ``width x height`` m arena centred on the origin, split into ``rows x cols`` equal cells."""
+
+    rows: int = 2
+    cols: int = 2
+    width: float = DEFAULT_SIZE[0]
+    height: float = DEFAULT_SIZE[1]
+
+    def __post_init__(self):
+        for name in ("rows", "cols"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be a whole number >= 1, got {value!r}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"arena {name} must be a positive number of metres, got {value!r}")
+
+    @property
+    def arena(self) -> tuple[float, float, float, float]:
+        """``(x_min, x_max, y_min, y_max)`` of the arena, m."""
+        return -self.width / 2, self.width / 2, -self.height / 2, self.height / 2
+
+    @property
+    def n_cells(self) -> int:
+        return self.rows * self.cols
+
+    @property
+    def cell_size(self) -> tuple[float, float]:
+        """Width and height of one cell, m."""
+        return self.width / self.cols, self.height / self.rows
+
+    def bounds(self, cell: int) -> tuple[float, float, float, float]:
+        """``(x_min, x_max, y_min, y_max)`` of ``cell``, m."""
+        x0, _, _, y1 = self.arena
+        r, c = divmod(cell, self.cols)
+        w, h = self.cell_size
+        return x0 + c * w, x0 + (c + 1) * w, y1 - (r + 1) * h, y1 - r * h
+
+    def centre(self, cell: int) -> np.ndarray:
+        x0, x1, y0, y1 = self.bounds(cell)
+        return np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+
+    def cell_of(self, points: np.ndarray) -> np.ndarray:
+        """The cell (int, (n,)) containing each point of ``points`` (n, >=2), m; points outside clip to the edge."""
+        x0, x1, y0, y1 = self.arena
+        c = np.clip(np.floor((points[:, 0] - x0) / (x1 - x0) * self.cols), 0, self.cols - 1).astype(np.int64)
+        r = np.clip(np.floor((y1 - points[:, 1]) / (y1 - y0) * self.rows), 0, self.rows - 1).astype(np.int64)
+        # On a split line y = y1 - r h the point belongs to the lower cell: floor already gives it to row r.
+        return r * self.cols + c
+
+    def counts(self, points: np.ndarray) -> np.ndarray:
+        """Robots per cell (int64, (n_cells,)) from their centres."""
+        return np.bincount(self.cell_of(points), minlength=self.n_cells)
+
+    def graph(self) -> Graph:
+        return grid(self.rows, self.cols)
+
+    @cached_property
+    def capacity(self) -> int:
+        """The most robots one cell's slots hold (all cells are equal), so the largest fleet the arena takes."""
+        return slot_capacity(*self.bounds(0))
+
+    def check_fleet(self, n: int) -> None:
+        """ValueError naming the capacity unless every cell can hold ``n`` robots."""
+        if n > self.capacity:
+            raise ValueError(f"{n} robots do not fit the {self}: a cell's goal slots hold at most {self.capacity} "
+                             f"robots (the herding can gather all of them in one cell); use fewer robots or a "
+                             f"larger arena")
+
+    def slots(self, n: int) -> list[np.ndarray]:
+        """The ``n`` goal slots (n, 2) of every cell; ValueError naming the capacity if ``n`` do not fit."""
+        self.check_fleet(n)
+        return [cell_slots(*self.bounds(v), n=n) for v in range(self.n_cells)]
+
+    def __str__(self) -> str:
+        return f"{self.rows}x{self.cols} grid in a {self.width:g} x {self.height:g} m arena"

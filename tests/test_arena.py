@@ -1,0 +1,68 @@
+"""The arena's grid of cells, the goal slots and the capacity they give."""
+
+import numpy as np
+import pytest
+
+from robotherd.arena import SLOT_MARGIN, SLOT_SPACING, ArenaGrid, cell_slots, slot_capacity
+
+
+def _closest(points):
+    gaps = np.linalg.norm(points[:, None] - points[None], axis=2) + np.eye(len(points)) * 9
+    return gaps.min()
+
+
+def test_default_grid_cells():
+    g = ArenaGrid()
+    points = np.array([[-0.8, 0.5], [0.8, 0.5], [-0.8, -0.5], [0.8, -0.5], [0.0, 0.0], [-1.59, 0.99]])
+    np.testing.assert_array_equal(g.cell_of(points), [0, 1, 2, 3, 3, 0])
+    assert g.bounds(1) == (0.0, 1.6, 0.0, 1.0) and g.bounds(2) == (-1.6, 0.0, -1.0, 0.0)
+    np.testing.assert_array_equal(g.counts(points), [2, 1, 1, 2])
+
+
+@pytest.mark.parametrize("rows, cols, width, height", [(2, 2, 3.2, 2.0), (3, 3, 3.2, 2.0), (4, 4, 3.2, 2.0),
+                                                       (3, 3, 4.8, 3.0), (1, 3, 3.2, 2.0)])
+def test_cells_tile_the_arena_row_major_and_slots_lie_in_their_cell(rows, cols, width, height):
+    g = ArenaGrid(rows, cols, width, height)
+    assert g.graph().shape == (rows, cols)
+    np.testing.assert_array_equal(g.cell_of(np.array([g.centre(v) for v in range(g.n_cells)])), range(g.n_cells))
+    assert g.centre(0)[0] < g.centre(cols - 1)[0] and g.centre(0)[1] >= g.centre(g.n_cells - 1)[1]
+    slots = g.slots(g.capacity)
+    for v, cell in enumerate(slots):
+        np.testing.assert_array_equal(g.cell_of(cell), v)
+        x0, x1, y0, y1 = g.bounds(v)
+        assert np.all((cell[:, 0] >= x0 + SLOT_MARGIN - 1e-9) & (cell[:, 0] <= x1 - SLOT_MARGIN + 1e-9))
+        assert np.all((cell[:, 1] >= y0 + SLOT_MARGIN - 1e-9) & (cell[:, 1] <= y1 - SLOT_MARGIN + 1e-9))
+    assert _closest(np.vstack(slots)) >= SLOT_SPACING - 1e-9  # across split lines too
+    with pytest.raises(ValueError, match=f"at most {g.capacity} robots"):
+        g.slots(g.capacity + 1)
+
+
+def test_capacities_of_the_layouts():
+    """The default arena takes 30 robots on 2x2, 12 on 3x3 (the issue's fleet), 6 on 4x4; 20 on 3x3 needs room."""
+    assert [ArenaGrid(n, n).capacity for n in (2, 3, 4)] == [30, 12, 6]
+    assert ArenaGrid(3, 3).capacity < 20 <= ArenaGrid(3, 3, 4.0, 2.5).capacity
+    assert slot_capacity(0.0, 0.2, 0.0, 0.2) == 0  # smaller than its margins
+
+
+def test_capacity_is_the_largest_layout_that_keeps_the_spacing():
+    cell = (0.0, 1.0, 0.0, 0.7)
+    n = slot_capacity(*cell)
+    assert _closest(cell_slots(*cell, n=n)) >= SLOT_SPACING - 1e-9
+    with pytest.raises(ValueError, match="do not fit"):
+        cell_slots(*cell, n=n + 1)
+
+
+def test_ten_slots_in_a_robotarium_cell_are_staggered_rows():
+    slots = cell_slots(0.0, 1.6, -1.0, 0.0, n=10)
+    assert slots.shape == (10, 2)
+    np.testing.assert_allclose(slots[0], [0.12, -0.12])  # row by row from the top-left
+    assert _closest(slots) > 0.38  # a staggered 4-4-4 lattice beats the 5 x 2 one (0.34 m)
+    with pytest.raises(ValueError, match="do not fit"):
+        cell_slots(0.0, 0.5, 0.0, 0.5, n=10)
+
+
+@pytest.mark.parametrize("kwargs, message", [(dict(rows=0), "rows must be"), (dict(width=-1.0), "arena width"),
+                                             (dict(height=float("nan")), "arena height")])
+def test_bad_grids(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ArenaGrid(**kwargs)
