@@ -40,8 +40,9 @@ sweeps, once the sup-norm ratio ``r = |d_k| / |d_{k-1}|`` has been steady for 10
 are exact for the truncated chain (dropped mass counts as termination); the truncation moves them by at most about
 ``max V * dropped / (1 - dropped)`` iterations.
 
-Compositions are indexed by the combinatorial number system (:class:`CompositionSpace`): ``n`` maps to the
-increasing sequence ``c_j = n_0 + ... + n_j + j`` (``j < M-1``) and to the rank ``sum_j C(c_j, j+1)`` in ``0..S-1``.
+Compositions are indexed by the combinatorial number system (:class:`CompositionSpace`, :mod:`robotherd.compositions`):
+``n`` maps to the increasing sequence ``c_j = n_0 + ... + n_j + j`` (``j < M-1``) and to the rank
+``sum_j C(c_j, j+1)`` in ``0..S-1``.
 
 Command line: ``python -m robotherd.optimal --agents N --beta B (--exact | --mu MU)`` prints the optimal expected
 iterations from the initial counts, averaged over a uniformly random leader start and per start vertex, with the
@@ -62,7 +63,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.stats import binom
 
-from robotherd import cli, files
+from robotherd import cli, compositions, files
 from robotherd.graph import EdgeRates, Graph, grid
 from robotherd.policy import save_policy
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
@@ -113,18 +114,7 @@ class CompositionSpace:
     @classmethod
     def build(cls, n_agents: int, n_vertices: int) -> CompositionSpace:
         """Enumerate the compositions of ``n_agents`` over ``n_vertices`` parts in rank order."""
-        parts = np.zeros((1, 0), dtype=np.int64)
-        left = np.array([n_agents], dtype=np.int64)
-        for _ in range(n_vertices - 1):
-            sizes = left + 1
-            rows = np.repeat(np.arange(len(left)), sizes)
-            first = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
-            parts = np.column_stack([parts[rows], first])
-            left = left[rows] - first
-        counts = np.column_stack([parts, left])
-        order = np.empty(len(counts), dtype=np.int64)
-        order[_rank(counts, n_agents)] = np.arange(len(counts))
-        counts = counts[order]
+        counts = compositions.all_compositions(n_agents, n_vertices)
         counts.setflags(write=False)
         return cls(int(n_agents), int(n_vertices), counts)
 
@@ -135,14 +125,7 @@ class CompositionSpace:
 
     def rank(self, counts) -> np.ndarray:
         """The ranks of ``counts`` (``(..., M)``, each row a composition of N) as int64."""
-        return _rank(np.asarray(counts, dtype=np.int64), self.n_agents)
-
-
-def _rank(counts: np.ndarray, n_agents: int) -> np.ndarray:
-    m = counts.shape[-1]
-    table = np.array([[math.comb(x, k) for k in range(m)] for x in range(n_agents + m)], dtype=np.int64)
-    c = np.cumsum(counts[..., : m - 1], axis=-1) + np.arange(m - 1)
-    return table[c, np.arange(1, m)].sum(axis=-1)
+        return compositions.ranks(counts, self.n_agents)
 
 
 @dataclass(frozen=True, eq=False)
