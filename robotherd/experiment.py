@@ -111,15 +111,38 @@ def _policy_label(name: str) -> str:
 
 
 class _Filming:
-    """Feeds the recorder every control period and shows its frames on a progress bar."""
+    """Feeds the recorder every control period and shows its frames on a progress bar. A video that cannot be
+    written (disk full, ffmpeg gone) is dropped and noted in ``failed``; the run goes on without it."""
 
     def __init__(self, recorder):
         self.recorder = recorder
         self.bar = cli.progress(unit="frame", desc="video")
+        self.failed: Exception | None = None
+        self._open = True
 
     def __call__(self, testbed, status) -> None:
-        self.recorder(testbed, status)
-        self.bar.update(self.recorder.frames - self.bar.n)
+        if self._open:
+            try:
+                self.recorder(testbed, status)
+            except Exception as error:  # noqa: BLE001 - the run is worth more than its video
+                self.failed = error
+                self.finish(keep=False)
+                return
+            self.bar.update(self.recorder.frames - self.bar.n)
+
+    def finish(self, keep: bool) -> None:
+        """Close the video (``keep``) or drop its partial file."""
+        if not self._open:
+            return
+        self._open = False
+        self.bar.close()
+        if not keep:
+            self.recorder.abort()
+            return
+        try:
+            self.recorder.close()  # drops the partial file itself if it fails
+        except Exception as error:  # noqa: BLE001 - as above
+            self.failed = error
 
 
 def check_experiment(args: argparse.Namespace):
@@ -219,14 +242,16 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     try:
         result = supervisor.run(on_period=filming, on_iteration=report)
-        if recorder is not None:
-            filming.bar.close()
-            recorder.close()
+        if filming is not None:
+            filming.finish(keep=True)
     except BaseException:  # an interrupt included: no partial video is left
-        if recorder is not None:
-            filming.bar.close()
-            recorder.abort()
+        if filming is not None:
+            filming.finish(keep=False)
         raise
+    if filming is not None and filming.failed is not None:
+        lost, video = filming.failed, None
+    else:
+        lost = None
     wall = time.perf_counter() - start
     summary = {
         "reached": result.reached,
@@ -258,6 +283,10 @@ def main(argv=None) -> int:
         print(f"video: {video}")
     if args.json:
         print(json.dumps(summary))
+    if lost is not None:
+        raise files.WriteFailed(f"--video {str(args.video or recorder.path)!r} could not be written "
+                                f"({type(lost).__name__}: {str(lost).splitlines()[0] if str(lost) else ''}); the run "
+                                f"went on without it, its results are above")
     return 0 if result.reached else 1
 
 

@@ -119,7 +119,7 @@ class VideoRecorder:
         self._camera = self._top_view(mujoco, model, testbed.data, grid.height + _FRAME_MARGIN[1])
         self._temp = temporary_beside(self.path, ".mp4")  # ffmpeg writes it; close() renames it
         self._writer = imageio.get_writer(self._temp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
-                                          pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="error",
+                                          pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="fatal",
                                           output_params=["-preset", "ultrafast", "-crf", "23"])
         self._next_time = None
         self._last = None
@@ -198,18 +198,37 @@ class VideoRecorder:
         draw.text((x0 + pad + w // 2, min(legend, h - int(18 * scale))), "current", fill=_BLUE, font=small)
 
     def close(self) -> Path:
-        """Repeat the last frame for ``hold`` seconds, finish the MP4 and move it into place."""
+        """Repeat the last frame for ``hold`` seconds, finish the MP4, check that it reads back whole and move it
+        into place.
+
+        Raises:
+            OSError: ffmpeg did not finish the file (a full disk, say; ffmpeg's exit status is not reported by
+                imageio, so the file is read back); the partial file is removed.
+        """
         try:
             if self._last is not None:
                 for _ in range(int(round(self.hold * self.fps))):
                     self._write(self._last)
             self._writer.close()
+            self._check_written()
         except BaseException:
             self.abort()
             raise
         self._renderer.close()
         commit(self._temp, self.path)
         return self.path
+
+    def _check_written(self) -> None:
+        import imageio_ffmpeg
+
+        try:
+            frames = imageio_ffmpeg.count_frames_and_secs(str(self._temp))[0]
+        except Exception as error:  # noqa: BLE001 - ffmpeg cannot read it: an unfinished file
+            raise OSError(f"ffmpeg did not finish {str(self.path)!r}: the file does not read back "
+                          f"({str(error).strip().splitlines()[-1] if str(error).strip() else type(error).__name__})"
+                          ) from None
+        if frames != self.frames:
+            raise OSError(f"ffmpeg did not finish {str(self.path)!r}: {frames} of {self.frames} frames read back")
 
     def abort(self) -> None:
         """Drop the partial file."""

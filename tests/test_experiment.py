@@ -163,3 +163,15 @@ def test_help():
                    "--arena", "--video",
                    "--no-video", "--json", "--speed", "--size"):
         assert option in run.stdout
+
+
+def test_a_video_that_cannot_be_written_mid_run_keeps_the_run(full_folder):
+    video = full_folder / "v.mp4"
+    run = experiment("--policy", "sarsa", "--max-iterations", "3", "--video", str(video), "--size", "320x180",
+                     "--json")
+    assert run.returncode == 74, run.stderr
+    summary = json.loads(run.stdout.splitlines()[-1])
+    assert summary["iterations"] == 3 and summary["video"] is None and "check:" in run.stdout
+    last = run.stderr.replace("\r", "\n").splitlines()[-1]
+    assert last.startswith(f"python -m robotherd.experiment: error: --video {str(video)!r} could not be written")
+    assert "the run went on without it" in last and list(full_folder.iterdir()) == []
