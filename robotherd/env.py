@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 from robotherd.graph import Graph, grid
 from robotherd.swarm import step_inplace
-from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask, counts_terminal, level, squared_error
+from robotherd.task import PAPER_INITIAL, PAPER_TARGET, REWARDS, HerdingTask, counts_terminal, level, squared_error
 
 __all__ = ["HerdingEnv"]
 
@@ -90,7 +90,9 @@ class HerdingEnv(gym.Env):
 
     ## Reward
 
-    ``R = -sum_v (n_v/N - T_v)^2`` after the step (0 at the target, never positive).
+    ``reward="paper"`` (the default): ``R = -sum_v (n_v/N - T_v)^2`` after the step (0 at the target, never
+    positive). ``reward="time"``: ``R = -1`` per step, so the return is minus the iterations to the target, the
+    figure the tests report (and the optimum of :mod:`robotherd.optimal` minimises).
 
     ## Starting state
 
@@ -117,6 +119,7 @@ class HerdingEnv(gym.Env):
     | ``mu`` | 0.0025 | MSE threshold (> 0) |
     | ``exact`` | False | terminate on the exact target counts instead (must be whole at N) |
     | ``mask_noops`` | False | the action mask also drops Stay at a vertex without followers |
+    | ``reward`` | ``"paper"`` | ``"paper"`` (``-sum_v (n_v/N - T_v)^2``) or ``"time"`` (-1 per step) |
     | ``render_mode`` | None | ``"ansi"`` (counts per cell as text) or ``"rgb_array"`` (cells, leader, bars) |
 
     ## Info
@@ -148,7 +151,11 @@ class HerdingEnv(gym.Env):
         exact: bool = False,
         render_mode: str | None = None,
         mask_noops: bool = False,
+        reward: str = "paper",
     ):
+        if reward not in REWARDS:
+            raise ValueError(f"reward is {reward!r}; allowed: {', '.join(map(repr, REWARDS))}")
+        self.reward = reward
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode is {render_mode!r}; allowed: None, 'ansi', 'rgb_array'")
         self.task = HerdingTask(graph if graph is not None else grid(2, 2), beta, n_agents, initial, target, D, mu,
@@ -203,7 +210,8 @@ class HerdingEnv(gym.Env):
             raise ValueError(f"action is {action!r}; actions are 0..{self.action_space.n - 1}")
         observation, self.leader, self._squared, terminated = _step(
             self.counts, self.leader, action, *self._kernel_args, self.np_random, *self._target_args)
-        return observation, -self._squared, bool(terminated), False, self._info()
+        reward = -1.0 if self.reward == "time" else -self._squared
+        return observation, reward, bool(terminated), False, self._info()
 
     def action_masks(self) -> np.ndarray:
         """The available actions at the leader's vertex as booleans, ``(A,)`` (sb3-contrib's ``MaskablePPO``

@@ -26,10 +26,12 @@ import numba
 import numpy as np
 
 from robotherd import cli
+from robotherd.exact import evaluate_exact
+from robotherd.optimal import solve
 from robotherd.policy import Policy, load_policy
 from robotherd.swarm import step_inplace
 from robotherd.sampling import uniform_int
-from robotherd.tabular import choose_action, observe_counts, state_row, task_arrays
+from robotherd.tabular import choose_action, n_choices, observe_counts, state_row, task_arrays
 from robotherd.task import HerdingTask, counts_terminal
 
 __all__ = ["EvaluationResult", "check_table_fits", "evaluate", "main"]
@@ -70,7 +72,7 @@ class EvaluationResult:
 
 
 @numba.njit(cache=True)
-def _evaluate_kernel(q, epsilon, runs, max_iterations, task, rng, iterations, terminated):
+def _evaluate_kernel(q, epsilon, mask_noops, runs, max_iterations, task, rng, iterations, terminated):
     m = task.initial.shape[0]
     counts = np.empty(m, dtype=np.int64)
     levels = np.empty(m, dtype=np.int64)
@@ -83,8 +85,8 @@ def _evaluate_kernel(q, epsilon, runs, max_iterations, task, rng, iterations, te
         done = counts_terminal(counts, sq, task.exact, task.target_counts, task.mu)
         k = 0
         while not done and k < max_iterations:
-            a = choose_action(q, state_row(levels, leader, D), task.options, leader, task.n_options[leader],
-                              epsilon, rng)
+            a = choose_action(q, state_row(levels, leader, D), task.options, leader,
+                              n_choices(task.n_options, leader, mask_noops, counts[leader] == 0), epsilon, rng)
             leader = step_inplace(counts, leader, a, task.move, task.stay, task.repulsion, rng)
             k += 1
             if a == task.stay:
@@ -135,7 +137,7 @@ def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 
     arrays = task_arrays(task)
     for first in range(0, runs, _CHUNK_RUNS):  # back in Python between chunks, where a Ctrl-C is seen
         last = min(first + _CHUNK_RUNS, runs)
-        _evaluate_kernel(policy.flat, float(epsilon), last - first, int(max_iterations), arrays, rng,
+        _evaluate_kernel(policy.flat, float(epsilon), policy.mask_noops, last - first, int(max_iterations), arrays, rng,
                          iterations[first:last], terminated[first:last])
     seconds = time.perf_counter() - start
     return EvaluationResult(
@@ -169,8 +171,16 @@ def _parser() -> cli.ArgumentParser:
     parser.add_argument("--epsilon", type=cli.probability, default=0.0,
                         help="exploration probability (0: greedy)")
     parser.add_argument("--strict", action="store_true", help=cli.STRICT_HELP)
+    parser.add_argument("--method", choices=("montecarlo", "exact"), default="montecarlo",
+                        help="montecarlo: --runs sampled runs; exact: the absorbing chain over (counts, leader) "
+                             "solved for E[min(T, cap)] and P(T <= cap), ties split evenly, no noise "
+                             "(robotherd.exact; count states must fit in memory: the 2x2 grid to N=100 and beyond)")
+    parser.add_argument("--optimum", action="store_true",
+                        help="also solve the optimal leader for the task (robotherd.optimal) and print the ratio")
     parser.add_argument("--json", action="store_true",
-                        help="print one JSON object {mean, std, median, p90, success_rate, runs} last")
+                        help="print one JSON object last: {mean, std, median, p90, success_rate, runs, method, "
+                             "stuck_states} (montecarlo) or {mean, success_rate, method, cap, trapped_states, "
+                             "reachable_states, seconds} (exact), with optimum and ratio under --optimum")
     return parser
 
 
@@ -194,15 +204,31 @@ def main(argv: Sequence[str] | None = None) -> int:
                        changes.get("exact", base.exact)) if changes else base
     check_table_fits(policy, task)  # an error before a warning
     cli.check_task(PROG, policy, task, args.strict)
-    result = evaluate(policy, task, runs=args.runs, max_iterations=args.max_iterations, seed=args.seed,
-                      epsilon=args.epsilon)
     end = f"exact target {np.round(task.target_fractions * task.n_agents).astype(int).tolist()}" if task.exact \
         else f"MSE < {task.mu:g}"
     print(f"{policy.path or policy}: {policy.algorithm}, N={task.n_agents}, beta={task.beta}, D={task.D}, {end}")
-    print(f"{result.runs} runs ({result.seconds:.3f} s): mean {result.mean:.2f} iterations, std {result.std:.2f}, "
-          f"median {result.median:g}, p90 {result.p90:g}, success {100 * result.success_rate:.1f}%")
+    if args.method == "exact":
+        if args.epsilon > 0:
+            raise ValueError(f"--epsilon is {args.epsilon:g}; --method exact evaluates the greedy policy (epsilon 0)")
+        exact = evaluate_exact(policy, task, cap=args.max_iterations)
+        figures = exact.to_dict()
+        print(f"exact ({exact.seconds:.2f} s, {exact.pushes} steps pushed): E[min(T, {exact.cap})] = "
+              f"{exact.mean:.4f} iterations, P(T <= {exact.cap}) = {exact.success_rate:.10f}; trapped: "
+              f"{exact.trapped_states} of {exact.reachable_states} reachable states")
+    else:
+        result = evaluate(policy, task, runs=args.runs, max_iterations=args.max_iterations, seed=args.seed,
+                          epsilon=args.epsilon)
+        figures = result.to_dict() | {"method": "montecarlo", "stuck_states": policy.stuck_states(task)}
+        print(f"{result.runs} runs ({result.seconds:.3f} s): mean {result.mean:.2f} iterations, std "
+              f"{result.std:.2f}, median {result.median:g}, p90 {result.p90:g}, success "
+              f"{100 * result.success_rate:.1f}%; {figures['stuck_states']} states where the greedy policy never "
+              f"changes the counts")
+    if args.optimum:
+        optimum = solve(task).expected_iterations
+        figures |= {"optimum": optimum, "ratio": figures["mean"] / optimum}
+        print(f"optimum {optimum:.4f} iterations; ratio {figures['ratio']:.4f}")
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(json.dumps(figures))
     return 0
 
 

@@ -76,9 +76,12 @@ class Policy:
         task: the :class:`HerdingTask` it was made for.
         metadata: the file's metadata dict (empty for an unsaved policy's optional fields).
         path: the file it came from, if any.
+        mask_noops: whether Stay in a cell without followers is left out of the choices (as the policy was trained:
+            ``training.mask_noops`` of the metadata, False for the paper's policies; the argument overrides it).
     """
 
-    def __init__(self, q: np.ndarray, task: HerdingTask, metadata: dict | None = None, path: Path | None = None):
+    def __init__(self, q: np.ndarray, task: HerdingTask, metadata: dict | None = None, path: Path | None = None,
+                 mask_noops: bool | None = None):
         expected = table_shape(task)
         if q.shape != expected:
             raise ValueError(f"Q table has shape {q.shape}; the task (M={task.n_vertices}, D={task.D}, "
@@ -89,6 +92,10 @@ class Policy:
         self.path = path
         self._flat = q.reshape(-1, q.shape[-1])
         self._options, self._n_options = action_options(task.graph)
+        training = self.metadata.get("training")
+        if mask_noops is None:
+            mask_noops = bool(training.get("mask_noops", False)) if isinstance(training, dict) else False
+        self.mask_noops = bool(mask_noops)
 
     @property
     def algorithm(self) -> str | None:
@@ -114,12 +121,20 @@ class Policy:
         """The A action values at ``counts`` (any total, discretized with the policy's D) and ``leader``."""
         return self._flat[self.row(counts, leader)]
 
+    def stuck_states(self, task: HerdingTask | None = None) -> int:
+        """How many states ``(counts, leader)`` of the chain at the policy's N (or ``task``'s) the greedy policy
+        never leaves: only moves and no-op Stays from there (:func:`robotherd.exact.stuck_states`)."""
+        from robotherd.exact import stuck_states  # exact builds on this module
+
+        return stuck_states(self, task)
+
     def act(self, counts, leader: int, rng: np.random.Generator | None = None, epsilon: float = 0.0):
         """The epsilon-greedy action at ``counts`` and ``leader``; returns ``(action, was_random)``.
 
         The counts may sum to any N (the state is ``F_v = floor(D n_v / N + 1/2)`` with the policy's D). Only the
         actions available at the leader's vertex are candidates (the paper's ``A_v``,
-        :attr:`robotherd.graph.Graph.valid`: a move off the grid is never chosen). With probability ``epsilon``
+        :attr:`robotherd.graph.Graph.valid`: a move off the grid is never chosen), less Stay in an empty cell when
+        :attr:`mask_noops`. With probability ``epsilon``
         the action is uniform over them (``was_random`` True); otherwise it is the greedy one among them, ties
         broken uniformly with ``rng``, or the lowest tied action when ``rng`` is None. With an ``rng`` this is the
         compiled rule of the trainer and the evaluator, :func:`robotherd.tabular.epsilon_greedy`, drawing the same
@@ -130,7 +145,7 @@ class Policy:
         if epsilon > 0 and rng is None:
             raise ValueError("epsilon > 0 needs a numpy Generator rng")
         s = self.row(counts, leader)
-        n = self._n_options[leader]
+        n = int(self._n_options[leader]) - int(self.mask_noops and np.asarray(counts)[leader] == 0)
         if rng is None:
             return int(greedy_action(self._flat, s, self._options, leader, n)), False
         action, explored = epsilon_greedy(self._flat, s, self._options, leader, n, float(epsilon), rng)

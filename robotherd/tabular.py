@@ -64,12 +64,16 @@ import numpy as np
 from robotherd.files import NPZ_READ_ERRORS, atomic_savez
 from robotherd.sampling import uniform_int
 from robotherd.swarm import mean_field_step_inplace, repel
-from robotherd.task import HerdingTask, counts_terminal, level, squared_error
+from robotherd.task import REWARDS, HerdingTask, counts_terminal, level, squared_error
 
 __all__ = [
     "ALGORITHMS",
+    "DECAYS",
     "DYNAMICS",
     "EPSILON_DECAYS",
+    "INITIAL_VALUES",
+    "RECIPES",
+    "REWARDS",
     "LearningRule",
     "TaskArrays",
     "TrainConfig",
@@ -79,11 +83,15 @@ __all__ = [
     "action_options",
     "checkpoint_path",
     "choose_action",
+    "count_rows",
     "epsilon_greedy",
     "greedy_action",
     "load_checkpoint",
+    "n_choices",
     "observe_counts",
     "observe_fractions",
+    "random_composition",
+    "recipe_config",
     "save_checkpoint",
     "state_index",
     "state_row",
@@ -94,6 +102,12 @@ __all__ = [
 
 ALGORITHMS = ("sarsa", "qlearning")
 EPSILON_DECAYS = ("none", "linear", "exponential")
+DECAYS = EPSILON_DECAYS
+"""Schedules of epsilon and alpha over the episodes (:meth:`TrainConfig.epsilons`, :meth:`TrainConfig.alphas`)."""
+INITIAL_VALUES = ("zero", "pessimistic", "optimistic")
+"""The table's value before any update (:meth:`TrainConfig.initial_value`)."""
+PAPER_REWARD_BOUND = 2.0
+"""``sum_v (S_v - T_v)^2 <= 2`` for any two distributions S, T: the paper reward's lowest value is above -2."""
 DYNAMICS = ("dtmc", "meanfield")
 """The dynamics a policy can be trained on (``TrainConfig.model``): the count chain or its mean-field model."""
 MEANFIELD_HALF_TOLERANCE = 1e-9
@@ -133,6 +147,23 @@ class TrainConfig:
         model: the dynamics trained on: ``"dtmc"``, the count-based chain with sampled repulsion (the paper's
             training), or ``"meanfield"``, the deterministic mean-field limit (paper eq. 6; see the module
             docstring for its discretization and termination).
+        reward: ``"paper"`` (``-sum_v (S_v - T_v)^2``) or ``"time"`` (-1 per iteration: the learner's optimum is
+            then the fewest expected iterations, the figure every test reports).
+        alpha_decay: ``"none"``, ``"linear"`` or ``"exponential"`` from ``alpha`` at the first episode to
+            ``alpha_min`` at the last (:meth:`alphas`).
+        alpha_min: the last episode's learning rate when decaying, in [0, alpha]; > 0 for ``"exponential"``.
+        q_init: ``"zero"`` (the paper's table of zeros); ``"pessimistic"``: every entry starts at
+            :meth:`initial_value`, below any return, so that an action never tried is never greedy; or
+            ``"optimistic"``: the table starts at 0, above every return of the time reward, so that greedy
+            learning tries every action it meets (optimism in the face of uncertainty), and the table
+            :func:`train` returns has every entry never updated set to the pessimistic value: no untried action
+            is ever greedy when the policy acts. ``"optimistic"`` needs the time reward, and both need gamma < 1
+            (:meth:`untried_value`).
+        random_starts: fraction of episodes, in [0, 1], that start from a uniformly random composition of the
+            N followers (each composition equally likely) instead of the task's initial counts, for coverage of
+            the states a test from another start meets; the leader starts uniformly either way.
+        mask_noops: Stay in a cell without followers changes nothing, so it is left out of the choices (as a move
+            off the grid is): in training, and wherever the policy acts (:attr:`robotherd.policy.Policy.mask_noops`).
     """
 
     algo: str = "sarsa"
@@ -145,6 +176,12 @@ class TrainConfig:
     max_iterations: int = 5000
     seed: int = 0
     model: str = "dtmc"
+    reward: str = "paper"
+    alpha_decay: str = "none"
+    alpha_min: float = 0.0
+    q_init: str = "zero"
+    random_starts: float = 0.0
+    mask_noops: bool = False
 
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
@@ -172,6 +209,24 @@ class TrainConfig:
                              f"{16 * self.episodes / 2**30:.3g} GiB)")
         if not _is_int(self.seed) or self.seed < 0:
             raise ValueError(f"seed is {self.seed!r}; it must be an integer >= 0")
+        for name, allowed in (("reward", REWARDS), ("alpha_decay", DECAYS), ("q_init", INITIAL_VALUES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} is {getattr(self, name)!r}; choose one of {', '.join(allowed)}")
+        for name in ("alpha_min", "random_starts"):
+            value = getattr(self, name)
+            if not _is_number(value) or not 0 <= value <= 1:
+                raise ValueError(f"{name} is {value!r}; it must be a number in [0, 1]")
+        if self.alpha_decay != "none" and self.alpha_min > self.alpha:
+            raise ValueError(f"alpha_min is {self.alpha_min!r}; a decay needs it <= alpha={self.alpha!r}")
+        if self.alpha_decay == "exponential" and self.alpha_min <= 0:
+            raise ValueError("alpha_min is 0; an exponential decay needs alpha_min > 0")
+        if self.q_init != "zero" and self.gamma >= 1:
+            raise ValueError(f"q_init is {self.q_init!r} with gamma=1; it needs gamma < 1")
+        if self.q_init == "optimistic" and self.reward != "time":
+            raise ValueError("q_init is 'optimistic' with the paper reward; it needs reward 'time' (a paper-reward "
+                             "entry can stay 0 when updated, so untried ones could not be told apart)")
+        if not isinstance(self.mask_noops, (bool, np.bool_)):
+            raise ValueError(f"mask_noops is {self.mask_noops!r}; it must be True or False")
 
     def epsilons(self) -> np.ndarray:
         """Epsilon of each episode, shape (episodes,).
@@ -179,16 +234,62 @@ class TrainConfig:
         ``linear``: ``eps_e = epsilon + (epsilon_min - epsilon) e / (episodes - 1)``;
         ``exponential``: ``eps_e = epsilon (epsilon_min / epsilon)^(e / (episodes - 1))``.
         """
-        e = np.arange(self.episodes, dtype=np.float64)
-        frac = e / max(self.episodes - 1, 1)
-        if self.epsilon_decay == "linear":
-            return self.epsilon + (self.epsilon_min - self.epsilon) * frac
-        if self.epsilon_decay == "exponential" and self.epsilon > 0:
-            return self.epsilon * (self.epsilon_min / self.epsilon) ** frac
-        return np.full(self.episodes, float(self.epsilon))
+        return _schedule(self.epsilon, self.epsilon_decay, self.epsilon_min, self.episodes)
+
+    def alphas(self) -> np.ndarray:
+        """Learning rate of each episode, shape (episodes,): :meth:`epsilons`' schedules for alpha."""
+        return _schedule(self.alpha, self.alpha_decay, self.alpha_min, self.episodes)
+
+    def initial_value(self) -> float:
+        """The table's entries before any update: :meth:`untried_value` for ``q_init="pessimistic"``, else 0."""
+        return self.untried_value() if self.q_init == "pessimistic" else 0.0
+
+    def untried_value(self) -> float:
+        """``L = -r/(1 - gamma) - 1``, with ``r`` the largest cost of one iteration (1 for the time reward,
+        :data:`PAPER_REWARD_BOUND` for the paper's): below every return (each is above ``-r/(1 - gamma)``).
+
+        Started at ``L`` (``"pessimistic"``), every TD target is above ``L``, ``R + gamma Q >= -r + gamma L =
+        L + (1 - gamma)``, so an entry once updated (alpha > 0) stays above ``L`` and the entries at ``L`` are
+        exactly the actions never tried. Started at 0 with the time reward (``"optimistic"``), every target is
+        ``-1 + gamma Q <= -1``, so an updated entry is below 0 for ever and the entries still at 0 are exactly
+        the untried ones; :func:`train` gives them ``L``."""
+        cost = 1.0 if self.reward == "time" else PAPER_REWARD_BOUND
+        return -cost / (1.0 - self.gamma) - 1.0
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+RECIPES: dict[str, dict] = {
+    "paper": dict(alpha=0.3, gamma=0.9, epsilon=0.1, epsilon_decay="none", episodes=5000, max_iterations=5000,
+                  reward="paper", alpha_decay="none", q_init="zero", random_starts=0.0, mask_noops=False),
+    "robotherd": dict(alpha=0.3, gamma=0.999, epsilon=0.3, epsilon_decay="linear", epsilon_min=0.0,
+                      episodes=1_000_000, max_iterations=1000, reward="time", alpha_decay="linear", alpha_min=0.01,
+                      q_init="optimistic", random_starts=0.5, mask_noops=True),
+}
+"""Named sets of :class:`TrainConfig` values (:func:`recipe_config`). ``paper``: the paper's section 3 (the
+defaults). ``robotherd``: the recommended one, by exact evaluation near the optimum (README): the time reward
+(its optimum is the fewest iterations) with gamma near 1; an optimistic table while learning (every action gets
+tried) that is pessimistic where untried once learnt (no untried action is ever greedy) and no Stay in an empty
+cell (no greedy no-op), so no greedy run is trapped; half the episodes from random
+compositions (the states other starts meet); epsilon and alpha decaying linearly to 0 and 0.01."""
+
+
+def recipe_config(recipe: str, **settings) -> TrainConfig:
+    """The :class:`TrainConfig` of a recipe (:data:`RECIPES`) with ``settings`` overriding its values (and the
+    algorithm, seed, model, ... that a recipe leaves to the defaults)."""
+    if recipe not in RECIPES:
+        raise ValueError(f"recipe is {recipe!r}; choose one of {', '.join(RECIPES)}")
+    return TrainConfig(**(RECIPES[recipe] | settings))
+
+
+def _schedule(first: float, decay: str, last: float, episodes: int) -> np.ndarray:
+    frac = np.arange(episodes, dtype=np.float64) / max(episodes - 1, 1)
+    if decay == "linear":
+        return first + (last - first) * frac
+    if decay == "exponential" and first > 0:
+        return first * (last / first) ** frac
+    return np.full(episodes, float(first))
 
 
 @dataclass
@@ -233,7 +334,8 @@ class TrainResult:
     """The outcome of :func:`train`.
 
     Attributes:
-        q: the table, shape ``(D+1,)*M + (M, A)``.
+        q: the table, shape ``(D+1,)*M + (M, A)`` (with ``q_init="optimistic"`` its untried entries at
+            :meth:`TrainConfig.untried_value`; ``state.q`` holds the table the run continues from).
         steps: TD steps (Q updates) in total, resumed parts included.
         episodes: episodes done.
         seconds: wall time of training in total (s), compilation excluded when cached.
@@ -294,6 +396,21 @@ def state_row(levels, leader, D):
     for v in range(levels.shape[0]):
         index = index * (D + 1) + levels[v]
     return index * levels.shape[0] + leader
+
+
+@numba.njit(cache=True)
+def count_rows(counts, n, D):
+    """``(S, M)`` rows of the flat table for each count vector of ``counts`` (``(S, M)``, each summing to N) and
+    each leader vertex: :func:`robotherd.task.level` then :func:`state_row`."""
+    s, m = counts.shape
+    rows = np.empty((s, m), dtype=np.int64)
+    f = np.empty(m, dtype=np.int64)
+    for i in range(s):
+        for v in range(m):
+            f[v] = level(counts[i, v], n, D)
+        for leader in range(m):
+            rows[i, leader] = state_row(f, leader, D)
+    return rows
 
 
 class TaskArrays(NamedTuple):
@@ -497,13 +614,63 @@ def action_options(graph) -> tuple[np.ndarray, np.ndarray]:
 
 
 class LearningRule(NamedTuple):
-    """The TD rule as the compiled kernels take it: ``sarsa`` (else Q-learning), ``alpha``, ``gamma`` and the
-    iterations per episode at most."""
+    """The TD rule and episode settings as the compiled kernels take them (:class:`TrainConfig`'s fields):
+    ``sarsa`` (else Q-learning), ``gamma``, the iterations per episode at most, ``time_reward`` (-1 per
+    iteration, else the paper's), ``mask_noops`` and ``random_starts``. Alpha and epsilon come per episode."""
 
     sarsa: bool
-    alpha: float
     gamma: float
     max_iterations: int
+    time_reward: bool
+    mask_noops: bool
+    random_starts: float
+
+    @classmethod
+    def of(cls, config: TrainConfig) -> LearningRule:
+        return cls(config.algo == "sarsa", float(config.gamma), int(config.max_iterations),
+                   config.reward == "time", bool(config.mask_noops), float(config.random_starts))
+
+
+@numba.njit(cache=True, inline="always")
+def n_choices(n_options, leader, mask_noops, empty):
+    """How many of ``options[leader]`` the leader chooses among: all of ``A_v``, or without Stay (the last one)
+    when ``mask_noops`` and its cell is ``empty``."""
+    return n_options[leader] - (mask_noops and empty)
+
+
+@numba.njit(cache=True, inline="always")
+def random_composition(counts, n, rng):
+    """Fill ``counts`` (length M) with a uniformly random composition of ``n`` (every one of the
+    ``C(n+M-1, M-1)`` equally likely): M-1 distinct bars among ``n+M-1`` slots, drawn one by one uniformly
+    among the free slots, and the gaps between them."""
+    m = counts.shape[0]
+    slots = n + m - 1
+    bars = np.empty(m - 1, dtype=np.int64)
+    for j in range(m - 1):
+        pick = uniform_int(slots - j, rng)  # the pick-th free slot
+        for i in range(j):  # bars[:j] are sorted: skip the taken slots at or below the pick
+            if bars[i] <= pick:
+                pick += 1
+        at = j
+        while at > 0 and bars[at - 1] > pick:
+            bars[at] = bars[at - 1]
+            at -= 1
+        bars[at] = pick
+    previous = -1
+    for j in range(m - 1):
+        counts[j] = bars[j] - previous - 1
+        previous = bars[j]
+    counts[m - 1] = slots - previous - 1
+
+
+@numba.njit(cache=True, inline="always")
+def _start_counts(counts, initial, n, random_starts, rng):
+    """An episode's start: a random composition with probability ``random_starts`` (one uniform drawn only
+    when it is strictly between 0 and 1), else ``initial``."""
+    if random_starts >= 1.0 or (random_starts > 0.0 and rng.random() < random_starts):
+        random_composition(counts, n, rng)
+    else:
+        counts[:] = initial
 
 
 @numba.njit(cache=True, inline="always")
@@ -529,21 +696,22 @@ def _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, reward, s2, done, opt
 
 
 @numba.njit(cache=True, inline="always")
-def _dtmc_episode(q, rule, task, epsilon, counts, levels, rng):
-    """One episode on the count chain from the task's start (leader uniform); returns its length (0 when the
-    start is terminal). Only a Stay changes the counts, hence F, the reward and termination."""
+def _dtmc_episode(q, rule, task, alpha, epsilon, counts, levels, rng):
+    """One episode on the count chain from the task's start or a random one (leader uniform); returns its length
+    (0 when the start is terminal). Only a Stay changes the counts, hence F, the reward and termination."""
     m = counts.shape[0]
     D, stay, move, options, n_options = task.D, task.stay, task.move, task.options, task.n_options
     exact, target_counts, mu, repulsion = task.exact, task.target_counts, task.mu, task.repulsion
     n, level_table, sq_table, target_fractions = task.n, task.level_table, task.sq_table, task.target_fractions
-    sarsa, alpha, gamma, max_iterations = rule
+    sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts = rule
     leader = uniform_int(m, rng)
-    counts[:] = task.initial
+    _start_counts(counts, task.initial, n, random_starts, rng)
     sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
     if counts_terminal(counts, sq, exact, target_counts, mu):
         return 0
     s = state_row(levels, leader, D)
-    a = choose_action(q, s, options, leader, n_options[leader], epsilon, rng)
+    a = choose_action(q, s, options, leader, n_choices(n_options, leader, mask_noops, counts[leader] == 0),
+                      epsilon, rng)
     k = 0
     while a >= 0:
         done = False
@@ -555,30 +723,32 @@ def _dtmc_episode(q, rule, task, epsilon, counts, levels, rng):
             leader = move[leader, a]
         k += 1
         s2 = state_row(levels, leader, D)
-        a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -sq, s2, done, options, leader,
-                     n_options[leader], epsilon, k, rng)
+        a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -1.0 if time_reward else -sq, s2, done, options,
+                     leader, n_choices(n_options, leader, mask_noops, counts[leader] == 0), epsilon, k, rng)
         s = s2
     return k
 
 
 @numba.njit(cache=True, inline="always")
-def _meanfield_episode(q, rule, task, epsilon, fractions, levels, rng):
-    """One episode on the mean-field model (module docstring) from the task's start fractions; returns its
-    length. Only a Stay changes the fractions."""
+def _meanfield_episode(q, rule, task, alpha, epsilon, counts, fractions, levels, rng):
+    """One episode on the mean-field model (module docstring) from the task's start fractions, or a random
+    composition's; returns its length. Only a Stay changes the fractions."""
     m = fractions.shape[0]
     D, stay, move, options, n_options = task.D, task.stay, task.move, task.options, task.n_options
     exact, target_counts, mu, n, target_fractions = task.exact, task.target_counts, task.mu, task.n, \
         task.target_fractions
     neighbours, beta = task.repulsion[0], task.beta
-    sarsa, alpha, gamma, max_iterations = rule
+    sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts = rule
     leader = uniform_int(m, rng)
+    _start_counts(counts, task.initial, n, random_starts, rng)
     for v in range(m):
-        fractions[v] = task.initial[v] / n
+        fractions[v] = counts[v] / n
     sq = observe_fractions(fractions, D, target_fractions, levels)
     if _fractions_terminal(fractions, n, sq, exact, target_counts, mu):
         return 0
     s = state_row(levels, leader, D)
-    a = choose_action(q, s, options, leader, n_options[leader], epsilon, rng)
+    a = choose_action(q, s, options, leader, n_choices(n_options, leader, mask_noops, fractions[leader] == 0.0),
+                      epsilon, rng)
     k = 0
     while a >= 0:
         done = False
@@ -590,16 +760,16 @@ def _meanfield_episode(q, rule, task, epsilon, fractions, levels, rng):
             leader = move[leader, a]
         k += 1
         s2 = state_row(levels, leader, D)
-        a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -sq, s2, done, options, leader,
-                     n_options[leader], epsilon, k, rng)
+        a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -1.0 if time_reward else -sq, s2, done, options,
+                     leader, n_choices(n_options, leader, mask_noops, fractions[leader] == 0.0), epsilon, k, rng)
         s = s2
     return k
 
 
 @numba.njit(cache=True)
-def _train_chunk(q, rule, task, meanfield, epsilons, first, step_budget, rng, lengths):
-    """Run episodes ``first, first+1, ...`` (on the mean-field model when ``meanfield``, else the count chain)
-    until all are done or ``step_budget`` steps were spent (checked between episodes only); returns
+def _train_chunk(q, rule, task, meanfield, alphas, epsilons, first, last, step_budget, rng, lengths):
+    """Run episodes ``first, first+1, ..., last-1`` (on the mean-field model when ``meanfield``, else the count
+    chain) until all are done or ``step_budget`` steps were spent (checked between episodes only); returns
     ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length."""
     m = task.initial.shape[0]
     counts = np.empty(m, dtype=np.int64)
@@ -607,11 +777,11 @@ def _train_chunk(q, rule, task, meanfield, epsilons, first, step_budget, rng, le
     levels = np.empty(m, dtype=np.int64)
     steps = 0
     e = first
-    while e < epsilons.shape[0] and steps < step_budget:
+    while e < last and steps < step_budget:
         if meanfield:
-            k = _meanfield_episode(q, rule, task, epsilons[e], fractions, levels, rng)
+            k = _meanfield_episode(q, rule, task, alphas[e], epsilons[e], counts, fractions, levels, rng)
         else:
-            k = _dtmc_episode(q, rule, task, epsilons[e], counts, levels, rng)
+            k = _dtmc_episode(q, rule, task, alphas[e], epsilons[e], counts, levels, rng)
         lengths[e] = k
         steps += k
         e += 1
@@ -621,10 +791,11 @@ def _train_chunk(q, rule, task, meanfield, epsilons, first, step_budget, rng, le
 # ---------------------------------------------------------------- training driver
 
 def new_state(task: HerdingTask, config: TrainConfig) -> TrainState:
-    """The state before the first episode: a zero table and a fresh generator seeded with ``config.seed``."""
+    """The state before the first episode: a table of :meth:`TrainConfig.initial_value` and a fresh generator
+    seeded with ``config.seed``."""
     _check_table_size(task)
     shape = table_shape(task)
-    q = np.zeros((int(np.prod(shape[:-1])), shape[-1]))
+    q = np.full((int(np.prod(shape[:-1])), shape[-1]), config.initial_value())
     rng = np.random.default_rng(config.seed)
     return TrainState(q, 0, 0, 0.0, np.full(config.episodes, -1, dtype=np.int64), rng.bit_generator.state)
 
@@ -635,6 +806,7 @@ def train(
     progress: Callable[[TrainProgress], bool | None] | None = None,
     state: TrainState | None = None,
     chunk_seconds: float = 0.1,
+    until: int | None = None,
 ) -> TrainResult:
     """Train a Q table for ``task`` with SARSA or Q-learning (see the module docstring for the exact rules).
 
@@ -647,6 +819,9 @@ def train(
         state: continue from this :class:`TrainState` (from an earlier result or :func:`load_checkpoint`)
             instead of starting afresh.
         chunk_seconds: target wall time of one compiled chunk (s); it does not change the result.
+        until: stop after this many episodes in all (``result.finished`` False if fewer than the config's), e.g.
+            to look at the table on the way (:mod:`robotherd.train`'s learning curve); continuing from
+            ``result.state`` gives the table of one uninterrupted run.
 
     Raises:
         ValueError: a table too large, or a ``state`` that does not fit the task and config.
@@ -668,18 +843,21 @@ def train(
     if task.graph.n_actions > 62:
         raise ValueError(f"the graph has {task.graph.n_actions} actions; the trainer handles at most 62")
     arrays = task_arrays(task, tables=config.model == "dtmc")
-    rule = LearningRule(config.algo == "sarsa", float(config.alpha), float(config.gamma), int(config.max_iterations))
+    rule = LearningRule.of(config)
+    alphas = config.alphas()
     meanfield = config.model == "meanfield"
     episode, steps, seconds = state.episode, state.steps, state.seconds
+    last = config.episodes if until is None else max(min(int(until), config.episodes), episode)
     budget = 50_000
-    finished = episode >= config.episodes
+    finished = episode >= last
     while not finished:
         start = time.perf_counter()
-        episode, done = _train_chunk(q, rule, arrays, meanfield, epsilons, episode, budget, rng, lengths)
+        episode, done = _train_chunk(q, rule, arrays, meanfield, alphas, epsilons, episode, last, budget, rng,
+                                     lengths)
         elapsed = time.perf_counter() - start
         steps += int(done)
         seconds += elapsed
-        finished = episode >= config.episodes
+        finished = episode >= last
         if done and elapsed > 0:
             budget = int(min(max(done / elapsed * chunk_seconds, 10_000), 1e9))
         if progress is not None:
@@ -689,7 +867,11 @@ def train(
             if progress(info) and not finished:
                 break
     final = TrainState(q, episode, steps, seconds, lengths, rng.bit_generator.state)
-    return TrainResult(q.reshape(shape), steps, episode, seconds, lengths[:episode].copy(), finished, final)
+    table = q
+    if config.q_init == "optimistic":  # the entries never updated are still exactly 0 (TrainConfig.untried_value)
+        table = np.where(q == 0.0, config.untried_value(), q)
+    return TrainResult(table.reshape(shape), steps, episode, seconds, lengths[:episode].copy(),
+                       episode >= config.episodes, final)
 
 
 # ---------------------------------------------------------------- checkpoints
@@ -735,7 +917,8 @@ def load_checkpoint(path: str | Path, task: HerdingTask, config: TrainConfig) ->
     if not isinstance(meta, dict) or meta.get("format") != _CHECKPOINT_FORMAT:
         raise ValueError(f"{str(path)!r} is not a robotherd training checkpoint")
     if isinstance(meta.get("config"), dict):
-        meta["config"].setdefault("model", "dtmc")  # checkpoints from before the model option
+        for key, value in TrainConfig().to_dict().items():  # checkpoints from before an option: its default
+            meta["config"].setdefault(key, value)
     for what, saved, now in (("task", meta.get("task"), task.to_dict()), ("config", meta.get("config"),
                                                                           config.to_dict())):
         if saved != json.loads(json.dumps(now)):

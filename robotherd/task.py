@@ -28,9 +28,13 @@ import numpy as np
 
 from robotherd.graph import EdgeRates, Graph, grid
 
-__all__ = ["PAPER_INITIAL", "PAPER_TARGET", "HerdingTask", "check_fractions", "counts_terminal", "level", "levels",
+__all__ = ["PAPER_INITIAL", "PAPER_TARGET", "REWARDS", "HerdingTask", "check_fractions", "counts_terminal", "level", "levels",
            "squared_error", "terminal_rows"]
 
+REWARDS = ("paper", "time")
+"""The rewards a learner can take: ``paper``, ``R = -sum_v (S_v - T_v)^2`` (:meth:`HerdingTask.reward`), or
+``time``, ``R = -1`` per iteration (whose optimum is the fewest expected iterations, the figure every test
+reports)."""
 PAPER_INITIAL = (0.4, 0.1, 0.1, 0.4)
 PAPER_TARGET = (0.1, 0.4, 0.4, 0.1)
 FRACTION_TOLERANCE = 1e-9

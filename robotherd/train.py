@@ -2,6 +2,16 @@
 
 ``python -m robotherd.train --algo sarsa --agents 100 --beta 0.1 --D 10 --mu 0.0025 --out policies/x.npz``
 
+``--recipe robotherd`` takes the recommended settings (:data:`robotherd.tabular.RECIPES`: the time reward, a
+pessimistic table, random starts, decaying epsilon and alpha; near the optimum by exact evaluation), ``--recipe
+paper`` (the default) the paper's; any option given explicitly overrides the recipe's value.
+
+``--curve FILE.csv`` evaluates the greedy policy every ``--curve-every`` episodes (batched Monte Carlo,
+``--curve-runs`` runs of the paper's protocol, capped at 1000 iterations, seed 0) and writes one row per point:
+episodes, TD steps, training seconds, mean iterations, success rate; ``--plot`` also draws it as FILE.png, with the
+optimum (:mod:`robotherd.optimal`) as a line for N <= 30 (where it takes seconds). The curve does not change the
+trained table.
+
 ``--model meanfield`` trains on the deterministic mean-field model instead of the DTMC (the policy file records
 ``model`` in its training settings); the policy is still for the count-based chain and evaluates on it.
 
@@ -16,6 +26,7 @@ where that fails too, under :func:`robotherd.files.kept_path`, and the exit stat
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import sys
@@ -23,16 +34,26 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from robotherd import cli, files
+from robotherd.curve import curve_png, curve_point, write_curve
 from robotherd.graph import grid
 from robotherd.policy import save_policy
-from robotherd.tabular import (ALGORITHMS, DYNAMICS, EPSILON_DECAYS, TrainConfig, TrainProgress, checkpoint_path,
-                               load_checkpoint, new_state, save_checkpoint, train)
+from robotherd.tabular import (ALGORITHMS, DECAYS, DYNAMICS, INITIAL_VALUES, RECIPES, REWARDS, TrainProgress,
+                               checkpoint_path, load_checkpoint, new_state, recipe_config, save_checkpoint, train)
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
 __all__ = ["main"]
 
 PROG = "python -m robotherd.train"
-_DEFAULTS = TrainConfig()
+_PAPER = recipe_config("paper")
+_ROBOTHERD = RECIPES["robotherd"]
+_TUNABLE = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "episodes", "max_iterations", "reward",
+            "alpha_decay", "alpha_min", "q_init", "random_starts", "mask_noops")
+"""The settings a recipe gives and an explicit option overrides."""
+
+
+def _both(name: str) -> str:
+    """``(paper: X, robotherd: Y)`` for an option's help."""
+    return f"(paper: {getattr(_PAPER, name)}, robotherd: {_ROBOTHERD.get(name, getattr(_PAPER, name))})"
 
 
 def _parser() -> cli.ArgumentParser:
@@ -45,7 +66,10 @@ def _parser() -> cli.ArgumentParser:
                "that cannot be written after training exits with 74 and is kept as the checkpoint.",
     )
     p.add_argument("--algo", choices=ALGORITHMS, required=True, help="the TD update rule")
-    p.add_argument("--model", choices=DYNAMICS, default=_DEFAULTS.model,
+    p.add_argument("--recipe", choices=tuple(RECIPES), default="paper",
+                   help="the set of learning settings below that options not given take: paper (section 3) or "
+                        "robotherd (recommended: near the optimum, never trapped)")
+    p.add_argument("--model", choices=DYNAMICS, default=_PAPER.model,
                    help="dynamics to train on: dtmc, the count-based chain with sampled repulsion, or meanfield, "
                         "its deterministic mean-field limit (paper eq. 6) on the fractions")
     p.add_argument("--agents", type=cli.positive_int, default=100, metavar="N", help="number of followers N")
@@ -60,22 +84,40 @@ def _parser() -> cli.ArgumentParser:
                    help="start fractions per vertex (whole at N)")
     p.add_argument("--target", type=cli.fraction_list, default=list(PAPER_TARGET), metavar="T0,T1,...",
                    help="target fractions per vertex")
-    p.add_argument("--episodes", type=cli.positive_int, default=_DEFAULTS.episodes, help="training episodes")
-    p.add_argument("--max-iterations", type=cli.positive_int, default=_DEFAULTS.max_iterations,
-                   help="iterations per episode at most")
-    p.add_argument("--alpha", type=cli.probability, default=_DEFAULTS.alpha, help="learning rate")
-    p.add_argument("--gamma", type=cli.probability, default=_DEFAULTS.gamma, help="discount factor")
-    p.add_argument("--epsilon", type=cli.probability, default=_DEFAULTS.epsilon,
-                   help="exploration probability (of the first episode, when decaying)")
-    p.add_argument("--epsilon-decay", choices=EPSILON_DECAYS, default=_DEFAULTS.epsilon_decay,
-                   help="decay of epsilon over the episodes, to --epsilon-min at the last")
-    p.add_argument("--epsilon-min", type=cli.probability, default=_DEFAULTS.epsilon_min,
-                   help="epsilon of the last episode when decaying")
-    p.add_argument("--seed", type=cli.non_negative_int, default=_DEFAULTS.seed, help="seed of the run's generator")
+    p.add_argument("--episodes", type=cli.positive_int, help=f"training episodes {_both('episodes')}")
+    p.add_argument("--max-iterations", type=cli.positive_int,
+                   help=f"iterations per episode at most {_both('max_iterations')}")
+    p.add_argument("--alpha", type=cli.probability, help=f"learning rate (of the first episode) {_both('alpha')}")
+    p.add_argument("--alpha-decay", choices=DECAYS, help=f"decay of alpha to --alpha-min {_both('alpha_decay')}")
+    p.add_argument("--alpha-min", type=cli.probability, help=f"alpha of the last episode {_both('alpha_min')}")
+    p.add_argument("--gamma", type=cli.probability, help=f"discount factor {_both('gamma')}")
+    p.add_argument("--epsilon", type=cli.probability,
+                   help=f"exploration probability (of the first episode, when decaying) {_both('epsilon')}")
+    p.add_argument("--epsilon-decay", choices=DECAYS,
+                   help=f"decay of epsilon over the episodes, to --epsilon-min at the last {_both('epsilon_decay')}")
+    p.add_argument("--epsilon-min", type=cli.probability,
+                   help=f"epsilon of the last episode when decaying {_both('epsilon_min')}")
+    p.add_argument("--reward", choices=REWARDS,
+                   help=f"paper: -sum_v (S_v - T_v)^2; time: -1 per iteration {_both('reward')}")
+    p.add_argument("--q-init", choices=INITIAL_VALUES,
+                   help=f"the table's start: zero, or pessimistic (below any return, so no untried action is ever "
+                        f"greedy; needs gamma < 1) {_both('q_init')}")
+    p.add_argument("--random-starts", type=cli.probability,
+                   help=f"fraction of episodes started from a uniformly random composition {_both('random_starts')}")
+    p.add_argument("--mask-noops", action=argparse.BooleanOptionalAction,
+                   help=f"leave Stay in an empty cell out of the choices, in training and acting "
+                        f"{_both('mask_noops')}")
+    p.add_argument("--seed", type=cli.non_negative_int, default=_PAPER.seed, help="seed of the run's generator")
     p.add_argument("--out", type=Path, required=True, metavar="PATH",
                    help=f"policy file to write (.npz), checked before training; {files.FOLDERS_CREATED}")
     p.add_argument("--resume", action="store_true", help="continue from OUT's checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--curve", type=Path, metavar="FILE.csv",
+                   help="write a learning curve: the greedy policy's test figures every --curve-every episodes")
+    p.add_argument("--curve-every", type=cli.positive_int, metavar="K",
+                   help="episodes between the curve's points (default: a twentieth of the episodes)")
+    p.add_argument("--curve-runs", type=cli.positive_int, default=300, help="test runs per curve point")
+    p.add_argument("--plot", action="store_true", help="also draw the curve as FILE.png (needs --curve)")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object {steps, episodes, seconds, steps_per_second, out} last")
     return p
@@ -85,9 +127,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     task = HerdingTask(grid(*args.grid), args.beta, args.agents, tuple(args.initial), tuple(args.target), args.D,
                        args.mu, args.exact)
-    config = TrainConfig(args.algo, args.alpha, args.gamma, args.epsilon, args.epsilon_decay, args.epsilon_min,
-                         args.episodes, args.max_iterations, args.seed, args.model)
+    given = {name: getattr(args, name) for name in _TUNABLE if getattr(args, name) is not None}
+    config = recipe_config(args.recipe, algo=args.algo, seed=args.seed, model=args.model, **given)
+    if args.plot and args.curve is None:
+        raise ValueError("--plot draws the learning curve: give --curve FILE.csv too")
     files.check_output(args.out, "--out", (".npz",))
+    if args.curve is not None:
+        files.check_output(args.curve, "--curve", (".csv",))
     checkpoint = checkpoint_path(args.out)
     # the table is checked against its size limit and made before the progress bar shows
     state = load_checkpoint(checkpoint, task, config) if args.resume else new_state(task, config)
@@ -100,7 +146,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             bar.update(p.episode - bar.n)
             return received() is not None
 
-        result = train(task, config, progress=progress, state=state)
+        if args.curve is None:
+            result = train(task, config, progress=progress, state=state)
+        else:
+            every = args.curve_every or max(1, config.episodes // 20)
+            points = []
+            while True:
+                episode = state.episode if state else 0
+                result = train(task, config, progress=progress, state=state, until=(episode // every + 1) * every)
+                state = result.state
+                if received() is not None:
+                    break
+                points.append(curve_point(result, task, config.mask_noops, args.curve_runs))
+                if result.finished:
+                    break
         bar.close()
 
         def keep_checkpoint(why: str) -> str:
@@ -114,6 +173,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   file=sys.stderr)
             return cli.interrupt_status(received())
         training = config.to_dict() | {
+            "recipe": args.recipe,
             "steps": result.steps,
             "seconds": round(result.seconds, 3),
             "mean_length_last_100": float(result.lengths[-100:].mean()),
@@ -124,6 +184,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise files.WriteFailed(keep_checkpoint(f"cannot write {str(args.out)!r} ({error.strerror or error}); "
                                                     f"the trained table is kept")) from None
         checkpoint.unlink(missing_ok=True)
+    if args.curve is not None and result.finished:
+        write_curve(args.curve, points)
+        if args.plot:
+            from robotherd.optimal import solve  # scipy: only when plotting
+
+            optimum = solve(task).expected_iterations if task.n_agents <= 30 else None
+            end = "exact target" if task.exact else f"MSE < {task.mu:g}"
+            title = (f"{config.algo}, recipe {args.recipe}, N={task.n_agents}, beta={task.beta}, D={task.D}, {end}; "
+                     f"{args.curve_runs} test runs per point")
+            files.atomic_write(args.curve.with_suffix(".png"), curve_png(points, title, optimum))
     summary = {"steps": result.steps, "episodes": result.episodes, "seconds": round(result.seconds, 4),
                "steps_per_second": round(result.steps_per_second, 1), "out": str(args.out)}
     print(f"{config.algo}: {result.episodes} episodes, {result.steps} steps in {result.seconds:.2f} s "

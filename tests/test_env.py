@@ -47,6 +47,16 @@ def test_reward_and_termination_at_the_exact_target():
     assert reward == 0 and terminated and info["leader"] == 0
 
 
+def test_time_reward_is_minus_one_per_step():
+    env = HerdingEnv(n_agents=10, beta=0.1, exact=True, reward="time")
+    env.reset(seed=0, options={"counts": [1, 4, 5, 0], "leader": 3})
+    assert env.step(1)[1:3] == (-1.0, False)  # a move: -1 all the same
+    env.reset(seed=0, options={"counts": [1, 4, 4, 1], "leader": 0})
+    assert env.step(4)[1] == -1.0
+    with pytest.raises(ValueError, match="reward is 'steps'"):
+        HerdingEnv(reward="steps")
+
+
 def test_action_mask_is_the_leaders_action_set():
     env = HerdingEnv(n_agents=10, exact=True)
     _, info = env.reset(seed=0, options={"leader": 0})

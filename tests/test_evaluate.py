@@ -77,7 +77,8 @@ def test_cli_json_and_errors():
     done = _cli("--policy", "qlearning", "--runs", "200", "--json")
     assert done.returncode == 0, done.stderr
     out = json.loads(done.stdout.strip().splitlines()[-1])
-    assert set(out) == {"mean", "std", "median", "p90", "success_rate", "runs"} and out["runs"] == 200
+    assert set(out) == {"mean", "std", "median", "p90", "success_rate", "runs", "method", "stuck_states"}
+    assert out["runs"] == 200 and out["method"] == "montecarlo"
     for bad, word in ((["--policy", "qlearning", "--runs", "0"], "'0'"), (["--policy", "nope"], "nope"),
                       (["--policy", "qlearning", "--epsilon", "2"], "'2'"),
                       (["--policy", "qlearning", "--D", "7"], "D=7")):

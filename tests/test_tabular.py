@@ -13,7 +13,8 @@ def _tiny_task():
     return HerdingTask(grid(1, 2), 0.4, 2, (1.0, 0.0), (0.5, 0.5), D=2, exact=True)
 
 
-def test_one_update_differs_as_the_two_rules_say():
+@pytest.mark.parametrize("reward", ["paper", "time"])
+def test_one_update_differs_as_the_two_rules_say(reward):
     task = _tiny_task()
     shape = table_shape(task)
     assert shape == (3, 3, 2, 5)
@@ -22,7 +23,8 @@ def test_one_update_differs_as_the_two_rules_say():
     move_of = {0: 1, 1: 0}
     results = {}
     for algo in ("sarsa", "qlearning"):
-        config = TrainConfig(algo=algo, alpha=0.5, gamma=0.9, epsilon=0.0, episodes=1, max_iterations=1, seed=0)
+        config = TrainConfig(algo=algo, alpha=0.5, gamma=0.9, epsilon=0.0, episodes=1, max_iterations=1, seed=0,
+                             reward=reward)
         state = new_state(task, config)
         q = state.q.reshape(shape)
         # With all counts at vertex 0, make the move greedy at either leader vertex; give the other states rows
@@ -33,9 +35,9 @@ def test_one_update_differs_as_the_two_rules_say():
         for leader, a in move_of.items():
             q[2, 0, leader, [a, 4]] = [1.0 + leader, -20.0]
         results[algo] = (q.copy(), train(task, config, state=state))
-    # The move changes no count: S' = ((2, 0), the other vertex), R = -(0.5^2 + 0.5^2) = -0.5; greedy A' = the
-    # move there, which is also the max over the available actions there.
-    r = -0.5
+    # The move changes no count: S' = ((2, 0), the other vertex), R = -(0.5^2 + 0.5^2) = -0.5 (the paper's) or
+    # -1 (time); greedy A' = the move there, which is also the max over the available actions there.
+    r = -0.5 if reward == "paper" else -1.0
     for algo, (before, result) in results.items():
         changed = np.argwhere(result.q != before)
         assert len(changed) == 1
@@ -47,6 +49,7 @@ def test_one_update_differs_as_the_two_rules_say():
         target = r + 0.9 * (nxt[move_of[1 - leader]] if algo == "sarsa" else available.max())
         assert result.q[2, 0, leader, action] == pytest.approx(old + 0.5 * (target - old))
         assert target == pytest.approx(r + 0.9 * (2.0 - leader))  # not 50: moves off the grid do not count
+        assert result.q[2, 0, leader, action] == pytest.approx(old + 0.5 * (r + 0.9 * (2.0 - leader) - old))
     assert results["sarsa"][1].steps == results["qlearning"][1].steps == 1
 
 
@@ -101,6 +104,42 @@ def test_stop_and_continue_gives_the_same_table():
     assert rest.finished and np.array_equal(rest.q, whole.q) and rest.steps == whole.steps
 
 
+def test_pessimistic_value_is_below_every_target():
+    for reward, cost in (("time", 1.0), ("paper", 2.0)):
+        config = TrainConfig(reward=reward, gamma=0.99, q_init="pessimistic")
+        low = config.untried_value()
+        assert config.initial_value() == low
+        assert low == pytest.approx(-cost / 0.01 - 1)
+        assert -cost + 0.99 * low > low  # the worst TD target from an untried entry is still above it
+
+
+def test_random_compositions_are_uniform():
+    import math
+
+    from robotherd.tabular import random_composition
+
+    rng = np.random.default_rng(0)
+    counts = np.empty(3, dtype=np.int64)
+    seen = {}
+    draws = 21_000
+    for _ in range(draws):
+        random_composition(counts, 5, rng)
+        seen[tuple(counts)] = seen.get(tuple(counts), 0) + 1
+    assert len(seen) == math.comb(7, 2) and all(sum(c) == 5 for c in seen)
+    expected = draws / 21
+    assert sum((k - expected) ** 2 / expected for k in seen.values()) < 45  # chi-square, 20 dof: p ~ 0.001
+
+
+def test_recipes_and_overrides():
+    from robotherd.tabular import recipe_config
+
+    assert recipe_config("paper", algo="sarsa") == TrainConfig(algo="sarsa")
+    ours = recipe_config("robotherd", algo="qlearning", episodes=10)
+    assert (ours.reward, ours.q_init, ours.mask_noops, ours.episodes) == ("time", "optimistic", True, 10)
+    with pytest.raises(ValueError, match="recipe"):
+        recipe_config("fast")
+
+
 def test_epsilon_schedules():
     lin = TrainConfig(epsilon=0.5, epsilon_decay="linear", epsilon_min=0.0, episodes=11).epsilons()
     assert lin[0] == 0.5 and lin[-1] == 0.0 and np.allclose(np.diff(lin), -0.05)
@@ -112,7 +151,10 @@ def test_epsilon_schedules():
 @pytest.mark.parametrize("bad", [dict(algo="td"), dict(alpha=1.5), dict(gamma=-0.1), dict(epsilon_decay="cos"),
                                  dict(episodes=0), dict(max_iterations=1.5), dict(seed=-1),
                                  dict(epsilon_decay="exponential", epsilon_min=0.0),
-                                 dict(epsilon_decay="linear", epsilon=0.1, epsilon_min=0.2)])
+                                 dict(epsilon_decay="linear", epsilon=0.1, epsilon_min=0.2), dict(reward="steps"),
+                                 dict(q_init="pessimistic", gamma=1.0), dict(random_starts=1.5),
+                                 dict(q_init="optimistic", reward="paper", gamma=0.9),
+                                 dict(alpha_decay="linear", alpha=0.1, alpha_min=0.2)])
 def test_bad_config(bad):
     with pytest.raises(ValueError):
         TrainConfig(**bad)

@@ -127,3 +127,22 @@ def test_meanfield_model(tmp_path):
     bad = _train("--algo", "qlearning", "--model", "ode", "--out", str(tmp_path / "x.npz"))
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "'ode'" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_recipe_with_overrides_and_a_learning_curve(tmp_path):
+    out, curve = tmp_path / "r.npz", tmp_path / "curve.csv"
+    done = _train("--algo", "qlearning", "--recipe", "robotherd", "--agents", "10", "--exact", "--episodes", "4000",
+                  "--gamma", "0.99", "--out", str(out), "--curve", str(curve), "--curve-every", "1000",
+                  "--curve-runs", "50", "--plot", "--quiet")
+    assert done.returncode == 0, done.stderr
+    training = load_policy(out).metadata["training"]
+    assert training["recipe"] == "robotherd" and training["reward"] == "time" and training["mask_noops"]
+    assert (training["episodes"], training["gamma"]) == (4000, 0.99)  # the explicit flags win
+    lines = curve.read_text().splitlines()
+    assert lines[0] == "episodes,steps,seconds,mean,success_rate"
+    assert [int(line.split(",")[0]) for line in lines[1:]] == [1000, 2000, 3000, 4000]
+    assert curve.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+    plain = tmp_path / "plain.npz"
+    assert _train("--algo", "qlearning", "--recipe", "robotherd", "--agents", "10", "--exact", "--episodes", "4000",
+                  "--gamma", "0.99", "--out", str(plain), "--quiet").returncode == 0
+    assert np.array_equal(load_policy(plain).q, load_policy(out).q)  # the curve does not change the table

@@ -1,0 +1,202 @@
+"""Exact evaluation of a policy's greedy leader on the count chain: no sampling, no noise.
+
+The chain is the optimum's (:mod:`robotherd.optimal`): states ``(n, l)``, the counts ``n`` a composition of N
+(:class:`robotherd.optimal.CompositionSpace`) and the leader's vertex ``l``, Stay moving the counts by ``P_l``
+(:func:`robotherd.optimal.stay_transitions`, a product of sparse binomial factors) and a move taking the leader to
+``move[l, a]``. The policy acts greedily on the row of ``F = level(n)`` with its own D (:func:`robotherd.tabular.
+state_row`) among the actions available at ``l`` (the paper's ``A_v``, less Stay in an empty cell when the policy
+masks no-ops); tied greedy actions share the step's probability evenly, as a tie broken uniformly at random does
+in the protocol. This gives the policy's transition law ``P_pi`` over ``(n, l)``.
+
+From the protocol's start (the task's initial counts, the leader uniform over the vertices) the distribution of
+the live (not yet terminated) states is pushed forward: ``p_0 = start``, ``p_{k+1} = p_k P_pi`` with the mass on
+terminal states removed. Then
+
+    P(T > k) = sum p_k,      E[min(T, cap)] = sum_{k=0}^{cap-1} P(T > k),      P(T <= cap) = 1 - sum p_cap,
+
+exactly (for the binomial terms below the optimum's threshold, 1e-15, which are dropped: their mass counts as
+terminated). The push stops early once the live mass is below ``tol`` (default 1e-15): the terms left add at most
+``cap * tol`` iterations. A *trapped* state is one in the support of some ``p_k`` (reachable from the start within
+the cap) from which no path of ``P_pi`` with positive probability leads to the terminal set: the policy never
+terminates from it. They are found by a backward search on the support of ``P_pi`` from the terminal set.
+
+Cost: one push is M sparse products per Stay factor over ``S = C(N+M-1, M-1)`` count states (S = 176,851 on the
+2x2 grid at N=100) plus vector operations; the Stay factors are built once per (N, beta) as for the optimum.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from robotherd.optimal import CompositionSpace, StayTransitions, stay_transitions
+from robotherd.policy import Policy
+from robotherd.tabular import count_rows
+from robotherd.task import HerdingTask
+
+__all__ = ["ExactEvaluation", "evaluate_exact", "greedy_weights", "stuck_states"]
+
+DEFAULT_TOL = 1e-15
+"""Live mass below which the forward push stops (the terms left add at most ``cap * tol`` iterations)."""
+
+
+@dataclass(frozen=True)
+class ExactEvaluation:
+    """The exact test figures of a policy (module docstring).
+
+    Attributes:
+        mean: ``E[min(T, cap)]``, iterations.
+        success_rate: ``P(T <= cap)``.
+        cap: the iteration cap.
+        trapped_states: reachable states ``(n, l)`` from which the policy never terminates.
+        reachable_states: states ``(n, l)`` reached with positive probability within the cap.
+        pushes: steps of the distribution computed (fewer than ``cap`` when the live mass fell below ``tol``).
+        seconds: wall time, building the transitions included (s).
+        max_dropped: the largest probability a Stay transition's row dropped below the threshold.
+    """
+
+    mean: float
+    success_rate: float
+    cap: int
+    trapped_states: int
+    reachable_states: int
+    pushes: int
+    seconds: float
+    max_dropped: float
+
+    def to_dict(self) -> dict:
+        return {"mean": self.mean, "success_rate": self.success_rate, "method": "exact", "cap": self.cap,
+                "trapped_states": self.trapped_states, "reachable_states": self.reachable_states,
+                "seconds": round(self.seconds, 4)}
+
+
+def greedy_weights(policy: Policy, task: HerdingTask, space: CompositionSpace) -> np.ndarray:
+    """``(S, M, A)``: the probability of each action of the greedy policy at every ``(n, l)``; tied greedy actions
+    share evenly, unavailable actions (off the grid, or Stay in an empty cell when the policy masks no-ops) get 0."""
+    graph = task.graph
+    rows = count_rows(space.counts, task.n_agents, policy.task.D)  # (S, M)
+    values = policy.flat[rows]  # (S, M, A)
+    available = np.broadcast_to(graph.valid, values.shape).copy()
+    if policy.mask_noops:
+        available[:, :, graph.stay] &= space.counts > 0
+    masked = np.where(available, values, -np.inf)
+    best = masked.max(axis=2, keepdims=True)
+    ties = available & (masked == best)
+    return ties / ties.sum(axis=2, keepdims=True)
+
+
+def stuck_states(policy: Policy, task: HerdingTask | None = None) -> int:
+    """States ``(n, l)`` of the chain (every composition n of the task's N, every leader vertex) from which the
+    greedy policy never changes the counts, so never terminates unless already there: every greedy path of moves
+    (ties followed both ways) only meets moves and Stays in empty cells. These are the traps a table can set by
+    itself (move cycles, a Stay on an empty cell); the cheap check of a loaded policy, without the reachability
+    of :func:`evaluate_exact`. Terminal count states are not counted."""
+    task = policy.task if task is None else task
+    space = CompositionSpace.build(task.n_agents, task.n_vertices)
+    weights = greedy_weights(policy, task, space)  # (S, M, A)
+    graph = task.graph
+    m = graph.n_vertices
+    escapes = (weights[:, :, graph.stay] > 0) & (space.counts > 0)
+    for _ in range(m):  # a path of M moves among M cells has closed a cycle
+        for a in range(graph.stay):
+            escapes |= (weights[:, :, a] > 0) & escapes[:, graph.move[:, a]]
+    stuck = ~escapes & ~task.terminal_mask(space.counts)[:, None]
+    return int(stuck.sum())
+
+
+def _push(p: np.ndarray, weights: np.ndarray, move: np.ndarray, stay: int, transposed, active) -> np.ndarray:
+    """One step of the live distribution ``p`` (``(M, S)``, leader-major) under the policy: ``p P_pi``.
+    ``weights`` is :func:`greedy_weights` as ``(M, A, S)``; ``active[l][a]`` says whether action a is ever taken
+    with the leader at l."""
+    new = np.zeros_like(p)
+    m, n_actions = move.shape
+    for leader in range(m):
+        for a in range(n_actions):
+            if not active[leader][a]:
+                continue
+            x = p[leader] * weights[leader, a]
+            if a == stay:
+                for factor in transposed[leader]:
+                    x = factor @ x
+                new[leader] += x
+            else:
+                new[move[leader, a]] += x
+    return new
+
+
+def _can_terminate(weights: np.ndarray, terminal: np.ndarray, move: np.ndarray, stay: int,
+                   transitions: StayTransitions, active) -> np.ndarray:
+    """``(M, S)`` bool: the states from which a path of positive probability under the policy reaches the
+    terminal set (a backward search over the support of ``P_pi``, to its fixed point)."""
+    m, n_actions = move.shape
+    good = np.repeat(terminal[None, :], m, axis=0)
+    support = weights > 0
+    while True:
+        new = good.copy()
+        for leader in range(m):
+            for a in range(n_actions):
+                if not active[leader][a]:
+                    continue
+                if a == stay:
+                    reach = transitions.apply(leader, good[leader].astype(np.float64)) > 0
+                else:
+                    reach = good[move[leader, a]]
+                new[leader] |= support[leader, a] & reach
+        if np.array_equal(new, good):
+            return good
+        good = new
+
+
+def evaluate_exact(policy: Policy, task: HerdingTask | None = None, cap: int = 1000, tol: float = DEFAULT_TOL,
+                   transitions: StayTransitions | None = None) -> ExactEvaluation:
+    """Evaluate ``policy`` exactly on ``task`` (default its own) with the protocol's start and ``cap``
+    (module docstring).
+
+    Args:
+        policy: the policy; its graph and D must be the task's.
+        task: the task tested on.
+        cap: iterations per run at most (>= 1).
+        tol: stop pushing once the live mass is below this.
+        transitions: the Stay transitions of the task's N and rates, to reuse between calls (built if None).
+
+    Raises:
+        ValueError: a task that does not fit the policy, a bad cap, or transitions of another N.
+    """
+    start_time = time.perf_counter()
+    task = policy.task if task is None else task
+    if task.graph != policy.task.graph or task.D != policy.task.D:
+        raise ValueError(f"the task (graph {task.graph!r}, D={task.D}) does not fit the policy's table "
+                         f"(graph {policy.task.graph!r}, D={policy.task.D})")
+    if isinstance(cap, bool) or not isinstance(cap, (int, np.integer)) or cap < 1:
+        raise ValueError(f"cap is {cap!r}; it must be an integer >= 1")
+    if transitions is None:
+        transitions = stay_transitions(CompositionSpace.build(task.n_agents, task.n_vertices), task.rates)
+    space = transitions.space
+    if space.n_agents != task.n_agents or space.n_vertices != task.n_vertices:
+        raise ValueError(f"the transitions are for N={space.n_agents}, not the task's N={task.n_agents}")
+    graph = task.graph
+    m = graph.n_vertices
+    terminal = task.terminal_mask(space.counts)
+    weights = np.ascontiguousarray(greedy_weights(policy, task, space).transpose(1, 2, 0))  # (M, A, S)
+    active = weights.any(axis=2).tolist()
+    transposed = [[factor.T.tocsr() for factor in factors] for factors in transitions.factors]
+    p = np.zeros((m, space.size))
+    start = int(space.rank(task.initial_counts))
+    if not terminal[start]:
+        p[:, start] = 1.0 / m
+    seen = p > 0
+    mean, pushes = 0.0, 0
+    live = float(p.sum())
+    while pushes < cap and live >= tol:
+        mean += live
+        p = _push(p, weights, graph.move, graph.stay, transposed, active)
+        p[:, terminal] = 0.0
+        seen |= p > 0
+        live = float(p.sum())
+        pushes += 1
+    trapped = seen & ~_can_terminate(weights, terminal, graph.move, graph.stay, transitions, active)
+    return ExactEvaluation(mean=mean, success_rate=1.0 - live, cap=int(cap), trapped_states=int(trapped.sum()),
+                           reachable_states=int(seen.sum()), pushes=pushes,
+                           seconds=time.perf_counter() - start_time, max_dropped=transitions.max_dropped)
