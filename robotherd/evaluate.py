@@ -206,12 +206,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     cli.check_task(PROG, policy, task, args.strict)
     end = f"exact target {np.round(task.target_fractions * task.n_agents).astype(int).tolist()}" if task.exact \
         else f"MSE < {task.mu:g}"
-    print(f"{policy.path or policy}: {policy.algorithm}, N={task.n_agents}, beta={task.beta}, D={task.D}, {end}")
+    header = f"{policy.path or policy}: {policy.algorithm}, N={task.n_agents}, beta={task.beta}, D={task.D}, {end}"
     if args.method == "exact":
         if args.epsilon > 0:
             raise ValueError(f"--epsilon is {args.epsilon:g}; --method exact evaluates the greedy policy (epsilon 0)")
         exact = evaluate_exact(policy, task, cap=args.max_iterations)
         figures = exact.to_dict()
+        print(header)
         print(f"exact ({exact.seconds:.2f} s, {exact.pushes} steps pushed): E[min(T, {exact.cap})] = "
               f"{exact.mean:.4f} iterations, P(T <= {exact.cap}) = {exact.success_rate:.10f}; trapped: "
               f"{exact.trapped_states} of {exact.reachable_states} reachable states")
@@ -219,6 +220,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         result = evaluate(policy, task, runs=args.runs, max_iterations=args.max_iterations, seed=args.seed,
                           epsilon=args.epsilon)
         figures = result.to_dict() | {"method": "montecarlo", "stuck_states": policy.stuck_states(task)}
+        print(header)
         print(f"{result.runs} runs ({result.seconds:.3f} s): mean {result.mean:.2f} iterations, std "
               f"{result.std:.2f}, median {result.median:g}, p90 {result.p90:g}, success "
               f"{100 * result.success_rate:.1f}%; {figures['stuck_states']} states where the greedy policy never "
