@@ -242,9 +242,9 @@ def test_sigterm_mid_sweep_is_one_line_and_leaves_no_partial_file(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "robotherd.sweep", "tiny", "--out", str(out), "--workers", "1",
                              "--set", "episodes=2000000"], stderr=subprocess.PIPE, text=True)
-    for line in proc.stderr:
-        if line.startswith("tiny:"):  # the progress bar: the jobs are running
-            break
+    seen = ""
+    while "tiny:" not in seen and proc.poll() is None:  # the progress bar (no newline yet): the jobs are running
+        seen += proc.stderr.read(1)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143 and "Traceback" not in err
