@@ -38,6 +38,8 @@ MAX_GRID = (4, 4)
 RENDERS = Path("renders")
 MAX_VIDEO_SECONDS = 4 * 3600.0
 """Longest video a run may be able to write (s): ``--speed`` and ``--max-iterations`` are refused beyond it."""
+MAX_ITERATIONS = 100_000
+"""Most iterations a run may take: each keeps a record with every robot's pose (about 1 KB for 10 robots)."""
 
 
 def _counts(text: str) -> list[int]:
@@ -68,7 +70,8 @@ def experiment_arguments(parser: argparse.ArgumentParser) -> None:
                         help="probability that a robot in the leader's cell is sent to each neighbour cell on Stay")
     parser.add_argument("--epsilon", type=cli.probability, default=0.0,
                         help="probability of a random action instead of the policy's greedy one")
-    parser.add_argument("--max-iterations", type=cli.positive_int, default=200, help="iteration cap")
+    parser.add_argument("--max-iterations", type=cli.positive_int, default=200,
+                        help=f"iteration cap (at most {MAX_ITERATIONS}: every iteration's record is kept)")
     parser.add_argument("--grid", type=cli.grid_shape, default=None, metavar="ROWSxCOLS",
                         help=f"the grid of cells, up to {MAX_GRID[0]}x{MAX_GRID[1]} (default and only choice: the "
                              "policy's)")
@@ -148,6 +151,9 @@ class _Filming:
 def check_experiment(args: argparse.Namespace):
     """``(policy, initial counts, ArenaGrid)`` of the parsed experiment options, checked (bad values: ValueError
     with one line) without importing MuJoCo (the video's GL backend must be chosen first)."""
+    if args.max_iterations > MAX_ITERATIONS:
+        raise ValueError(f"--max-iterations {args.max_iterations} is over the limit of {MAX_ITERATIONS} (the run "
+                         f"keeps every iteration's record)")
     policy = load_policy(args.policy)
     task = policy.task
     shape = task.graph.shape

@@ -95,6 +95,7 @@ def other_graph_policy(tmp_path):
         (("--policy", "sarsa", "--size", "100x100"), "no room for the panel"),
         (("--policy", "sarsa", "--epsilon", "2"), "must be a number in"),
         (("--policy", "sarsa", "--speed", "1e-9"), "over the limit of 14400 s"),
+        (("--policy", "sarsa", "--max-iterations", "1000000000"), "over the limit of 100000"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_and_no_file(tmp_path, args, message):

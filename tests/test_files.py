@@ -86,3 +86,12 @@ def test_write_kept_keeps_the_data_when_the_disk_is_full(full_folder, tmp_path, 
     kept = files.kept_path(path)
     assert str(kept) in str(error.value) and kept.read_bytes() == data and str(kept).startswith(str(tmp_path))
     assert list(full_folder.iterdir()) == []  # no partial file left on the full disk
+
+
+def test_partial_files_of_older_versions_go_once_they_are_an_hour_old(tmp_path):
+    target = tmp_path / "video.mp4"
+    old, recent = tmp_path / ".video.mp4.ab12cd34.partial.mp4", tmp_path / ".video.mp4.ef56gh78.partial.mp4"
+    for path in (old, recent):
+        path.write_bytes(b"half")
+    os.utime(old, (0, 0))
+    assert files.remove_stale(target) == [old] and recent.exists()
