@@ -81,7 +81,7 @@ def _at_exit(signum, frame) -> None:
 def _raise(signum, frame) -> None:
     global _received
     if _received is not None:
-        _leave(_received, " (twice: left without cleaning up)")
+        _leave(signum, " (a second signal: left without cleaning up)")
     _received = signum
     if _armed:
         raise Interrupted(signum)
@@ -107,7 +107,7 @@ def deferred_interrupts() -> Iterator[Callable[[], int | None]]:
     def record(signum, frame):
         global _received
         if _received is not None:
-            _leave(_received, " (twice: left without cleaning up)")
+            _leave(signum, " (a second signal: left without cleaning up)")
         _received = signum
 
     old = _take(record)

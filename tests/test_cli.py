@@ -126,3 +126,23 @@ def test_a_signal_mid_run_is_one_line_and_128_plus_the_signal(module, args, sig,
     assert proc.returncode == 128 + sig and "Traceback" not in err and out == ""
     last = err.replace("\r", "\n").splitlines()[-1]  # "... during start-up" where a loaded machine is that slow
     assert last.startswith(f"python -m {module}: interrupted by {sig.name}")
+
+
+def test_a_second_signal_while_stopping_leaves_at_once_without_partial_files(tmp_path):
+    script = f"""
+import os, signal, time
+from robotherd import cli, files
+def main(argv):
+    files.temporary_beside({str(tmp_path / "x.npz")!r})  # a write in progress
+    with cli.deferred_interrupts() as received:
+        os.kill(os.getpid(), signal.SIGTERM)  # first: a clean stop is requested...
+        assert received() == signal.SIGTERM
+        os.kill(os.getpid(), signal.SIGINT)  # ...second, while stopping: out now
+        time.sleep(5)
+    return 0
+raise SystemExit(cli.run(main, "prog", []))
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 130
+    assert done.stderr == "prog: interrupted by SIGINT (a second signal: left without cleaning up)\n"
+    assert list(tmp_path.iterdir()) == []
