@@ -98,7 +98,8 @@ def build_parser() -> cli.ArgumentParser:
                "written, 70 internal error.")
     experiment_arguments(parser)
     video = parser.add_mutually_exclusive_group()
-    video.add_argument("--video", type=Path, default=None, help=f"video file to write, .mp4 (default renders/POLICY.mp4); {files.FOLDERS_CREATED}")
+    video.add_argument("--video", type=Path, default=None,
+                       help=f"video file to write, .mp4 (default renders/POLICY.mp4); {files.FOLDERS_CREATED}")
     video.add_argument("--no-video", action="store_true", help="run without rendering a video")
     parser.add_argument("--speed", type=cli.positive_float, default=4.0,
                         help="playback speed-up of the video: simulated seconds per video second (the longest "
