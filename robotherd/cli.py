@@ -34,9 +34,9 @@ from contextlib import contextmanager
 # Nothing heavy at the top: the package imports this module first when run as a program, to take the signals
 # before numpy & co. are imported. robotherd.files (which imports numpy) is imported where it is used.
 
-__all__ = ["EXIT_BUG", "EXIT_WRITE_FAILED", "ArgumentParser", "HelpFormatter", "Interrupted", "catch_interrupts",
-           "deferred_interrupts", "fraction_list", "grid_shape", "interrupt_status", "non_negative_int",
-           "positive_float", "positive_int", "probability", "progress", "run"]
+__all__ = ["EXIT_BUG", "EXIT_WRITE_FAILED", "STRICT_HELP", "ArgumentParser", "HelpFormatter", "Interrupted",
+           "catch_interrupts", "check_task", "deferred_interrupts", "fraction_list", "grid_shape", "interrupt_status",
+           "non_negative_int", "positive_float", "positive_int", "probability", "progress", "run"]
 
 EXIT_BUG = 70
 EXIT_WRITE_FAILED = 74
@@ -123,7 +123,8 @@ def check_task(prog: str, policy, task, strict: bool) -> None:
     (:meth:`robotherd.task.HerdingTask.differences`); with ``strict`` a ``ValueError`` instead (exit status 2)."""
     differences = policy.task.differences(task)
     if differences:
-        text = f"policy {policy.path or policy} runs on another task than it was trained for: {'; '.join(differences)}"
+        text = (f"policy {policy.path or policy} runs on another task than it was trained for: "
+                f"{'; '.join(differences)}")
         if strict:
             raise ValueError(f"{text} (--strict)")
         print(f"{prog}: warning: {text} (--strict makes this an error)", file=sys.stderr)

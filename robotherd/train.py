@@ -62,8 +62,8 @@ def _parser() -> cli.ArgumentParser:
         description="Train a leader's herding policy on the count-based swarm with tabular SARSA (paper eq. 8) or "
                     "Q-learning (eq. 9), epsilon-greedy, and write it as a policy file.",
         epilog="Ctrl-C or SIGTERM writes OUT's checkpoint (x.npz -> x.checkpoint.npz) and exits with status 130 or "
-               "143; rerun the same command with --resume to continue it exactly. Bad values exit with status 2; a policy "
-               "that cannot be written after training exits with 74 and is kept as the checkpoint.",
+               "143; rerun the same command with --resume to continue it exactly. Bad values exit with status 2; "
+               "a policy that cannot be written after training exits with 74 and is kept as the checkpoint.",
     )
     p.add_argument("--algo", choices=ALGORITHMS, required=True, help="the TD update rule")
     p.add_argument("--recipe", choices=tuple(RECIPES), default="paper",
