@@ -110,7 +110,8 @@ def test_bad_input_exits_2_with_one_line_and_no_file(tmp_path, args, message):
 def test_a_video_path_that_cannot_be_written_is_refused_before_the_run(tmp_path, read_only_folder):
     (tmp_path / "dir.mp4").mkdir()
     (tmp_path / "file").write_text("")
-    for video, message in ((tmp_path / "dir.mp4", "is a directory"), (read_only_folder / "v.mp4", "Read-only"),
+    for video, message in ((tmp_path / "dir.mp4", "is a directory"),
+                           (read_only_folder / "v.mp4", "cannot write in folder"),
                            (tmp_path / "file" / "v.mp4", "is a file, not a folder")):
         run = experiment("--policy", "sarsa", "--video", str(video), cwd=tmp_path)
         assert run.returncode == 2 and run.stderr.count("\n") == 1 and message in run.stderr, run.stderr
