@@ -118,7 +118,7 @@ def test_a_video_path_that_cannot_be_written_is_refused_before_the_run(tmp_path,
         assert run.stdout == ""  # the run did not start
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("sig", [signal.SIGINT])  # SIGTERM: the MuJoCo-import test in test_cli, and sweep
 def test_a_signal_mid_run_removes_the_partial_video(tmp_path, sig):
     video = tmp_path / "v.mp4"
     proc = subprocess.Popen([sys.executable, "-m", "robotherd.experiment", "--policy", "sarsa", "--video",
