@@ -77,8 +77,9 @@ def check_folder(folder: str | Path, option: str) -> Path:
     try:
         folder.mkdir(parents=True, exist_ok=True)
         handle, probe = tempfile.mkstemp(prefix=".robotherd-probe.", dir=folder)
+        _LIVE.add(Path(probe))  # an interrupt right here leaves no probe behind either
         os.close(handle)
-        os.unlink(probe)
+        discard(Path(probe))
     except OSError as error:
         raise ValueError(f"{option}: cannot write in folder {str(folder)!r} ({error.strerror or error})") from None
     return folder
