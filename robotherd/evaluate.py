@@ -157,7 +157,7 @@ def _parser() -> cli.ArgumentParser:
                "Bad values exit with status 2.",
     )
     parser.add_argument("--policy", required=True, metavar="NAME|PATH",
-                        help="a shipped policy name (sarsa, qlearning, sarsa-n100-d10, ...) or a .npz file")
+                        help="a shipped policy name (sarsa, qlearning, sarsa-paper-n100-d10, ...) or a .npz file")
     parser.add_argument("--agents", type=cli.positive_int, metavar="N", help="number of followers N "
                         "(default: the policy's)")
     parser.add_argument("--beta", type=cli.positive_float, help="repulsion rate per edge (default: the policy's)")

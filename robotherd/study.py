@@ -75,7 +75,7 @@ def draw_figure(rows: Sequence[dict], kind: str, settings: Sequence[str]):
     algos = [a for a in ("qlearning", "sarsa") if any(r["algo"] == a for r in rows)]
 
     def values(key):
-        return sorted({r[key] for r in rows})
+        return sorted({r[key] for r in rows if key in r})  # (CSVs from before a setting lack it)
 
     if kind == "fig4":
         x, series, facets, logx, logy, xlabel = "mu", "D", [({}, True)], False, True, r"MSE threshold $\mu$"

@@ -24,6 +24,8 @@ setting            meaning (default)
 ``epsilon_decay``  ``none``, ``linear`` or ``exponential`` (to ``epsilon_min``); none
 ``epsilon_min``    last episode's epsilon when decaying; 0.01
 ``model``          dynamics trained on: ``dtmc`` (count chain) or ``meanfield`` (eq. 6); tests use the chain
+``recipe``         ``paper`` or ``robotherd`` (:data:`robotherd.tabular.RECIPES`): the learning settings that
+                   ``episodes`` .. ``epsilon_min`` leave at their defaults take the recipe's values; paper
 ``runs``           test runs per tested N; 1000
 ``cap``            iterations per test run at most; 1000
 ``test_seed``      seed of the test runs; 0
@@ -80,7 +82,7 @@ from pathlib import Path
 from robotherd import cli, files
 from robotherd.files import atomic_write
 from robotherd.study import REPORTED, figure_png, report_markdown
-from robotherd.tabular import ALGORITHMS, DYNAMICS, EPSILON_DECAYS, TrainConfig
+from robotherd.tabular import ALGORITHMS, DYNAMICS, EPSILON_DECAYS, RECIPES, TrainConfig, recipe_config
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
 __all__ = ["CSV_COLUMNS", "PRESETS", "TRAIN", "Job", "Sweep", "SweepOutcome", "main", "parse_set", "preset",
@@ -135,20 +137,24 @@ class Job:
     epsilon_decay: str = "none"
     epsilon_min: float = 0.01
     model: str = "dtmc"
+    recipe: str = "paper"
     runs: int = 1000
     cap: int = 1000
     test_seed: int = 0
     test_n: tuple[int, ...] = field(default=(), compare=False)
 
     def settings(self) -> dict:
-        """Every setting but ``test_n``: what the job's identity and its files are made of."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "test_n"}
+        """Every setting but ``test_n`` (and ``recipe`` when it is the paper's, so that the jobs of sweeps from
+        before the setting keep their identity): what the job's identity and its files are made of."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if f.name != "test_n" and not (f.name == "recipe" and self.recipe == "paper")}
 
     @property
     def id(self) -> str:
         """``ALGO-bBETA-nN-dD-muMU-sSEED-HASH``: readable main settings and 10 hex digits of all of them."""
         digest = hashlib.sha256(json.dumps(self.settings(), sort_keys=True).encode()).hexdigest()[:10]
         model = "" if self.model == "dtmc" else f"-{self.model}"
+        model += "" if self.recipe == "paper" else f"-{self.recipe}"
         return f"{self.algo}{model}-b{self.beta:g}-n{self.train_n}-d{self.D}-mu{self.mu:g}-s{self.seed}-{digest}"
 
     def task(self, n: int | None = None) -> HerdingTask:
@@ -157,9 +163,10 @@ class Job:
                            target=PAPER_TARGET, D=self.D, mu=self.mu)
 
     def config(self) -> TrainConfig:
-        return TrainConfig(algo=self.algo, alpha=self.alpha, gamma=self.gamma, epsilon=self.epsilon,
-                           epsilon_decay=self.epsilon_decay, epsilon_min=self.epsilon_min, episodes=self.episodes,
-                           max_iterations=self.max_iterations, seed=self.seed, model=self.model)
+        """The training settings: the recipe's, with every learning setting that differs from :class:`Job`'s
+        default (the paper's) overriding it."""
+        given = {name: getattr(self, name) for name in _LEARNING if getattr(self, name) != _DEFAULT_JOB[name]}
+        return recipe_config(self.recipe, algo=self.algo, seed=self.seed, model=self.model, **given)
 
     def check(self) -> None:
         """Build the training config and every task once, so that a bad value fails before anything runs."""
@@ -178,6 +185,8 @@ class Job:
 
 
 _JOB_FIELDS = [f.name for f in dataclasses.fields(Job)]
+_LEARNING = ("episodes", "max_iterations", "alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min")
+_DEFAULT_JOB = {f.name: f.default for f in dataclasses.fields(Job)}
 TRAIN = "train"
 MAX_JOBS = 10_000
 """Most jobs a sweep may have (and values a setting may list); larger products are refused before they are built."""
@@ -192,7 +201,7 @@ CSV_COLUMNS = ["job", *[n for n in _JOB_FIELDS if n != "test_n"][:3], "test_n",
 def _parse_value(key: str, text: str):
     kind = _KINDS[key]
     if kind is str:
-        choices = {"algo": ALGORITHMS, "epsilon_decay": EPSILON_DECAYS, "model": DYNAMICS}[key]
+        choices = {"algo": ALGORITHMS, "epsilon_decay": EPSILON_DECAYS, "model": DYNAMICS, "recipe": tuple(RECIPES)}[key]
         if text not in choices:
             raise ValueError(f"--set {key}: {text!r} is not one of {', '.join(choices)}")
         return text
@@ -329,7 +338,7 @@ def run_job(job: Job) -> dict:
     result = train(task, config)
     training = config.to_dict() | {"steps": int(result.steps), "seconds": round(result.seconds, 3),
                                    "mean_length_last_100": float(result.lengths[-100:].mean())}
-    policy = Policy(result.q, task)
+    policy = Policy(result.q, task, mask_noops=config.mask_noops)
     evaluations = {}
     for n in job.test_n:
         e = evaluate(policy, job.task(n), runs=job.runs, max_iterations=job.cap, seed=job.test_seed)
@@ -437,7 +446,7 @@ def _rows(jobs: Sequence[Job], records: Mapping[str, dict], out: Path, results: 
         policy = os.path.relpath(_policy_file(out, job), results)
         for n in job.test_n:
             e = record["evaluations"][str(n)]
-            row = {"job": job.id, **job.settings(), "test_n": n}
+            row = {"job": job.id, **job.settings(), "recipe": job.recipe, "test_n": n}
             row.update(mean=e["mean"], std=e["std"], median=e["median"], p90=e["p90"],
                        success_rate=e["success_rate"], trapped_states=record["trapped_states"],
                        train_steps=record["training"]["steps"],

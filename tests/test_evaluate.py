@@ -24,7 +24,7 @@ def test_shipped_ten_robot_policies_meet_their_target(name):
     assert result.mean <= 32
 
 
-@pytest.mark.parametrize("name", ["sarsa-n100-d10", "sarsa-n100-d20", "qlearning-n100-d10", "qlearning-n100-d20"])
+@pytest.mark.parametrize("name", ["sarsa-paper-n100-d10", "sarsa-paper-n100-d20", "qlearning-paper-n100-d10", "qlearning-paper-n100-d20"])
 def test_shipped_paper_policies_load_and_evaluate(name):
     policy = load_policy(name)
     assert (policy.task.n_agents, policy.task.mu, policy.task.beta) == (100, 0.0025, 0.1)

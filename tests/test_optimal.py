@@ -227,7 +227,7 @@ def test_hundred_robot_optimum_by_monte_carlo(hundred_robots):
 
 def test_no_paper_setting_policy_beats_the_optimum(hundred_robots):
     solution = hundred_robots
-    for name in ("sarsa-n100-d10", "qlearning-n100-d10"):
+    for name in ("sarsa-paper-n100-d10", "qlearning-paper-n100-d10"):
         result = evaluate(name, runs=500, max_iterations=1000, seed=5)
         assert result.mean > solution.expected_iterations - 3 * result.std / math.sqrt(result.runs)
 

@@ -260,3 +260,14 @@ def test_help_and_dry_run_from_the_shell():
     done = subprocess.run([sys.executable, "-m", "robotherd.sweep", "fig6", "--dry-run"], capture_output=True,
                           text=True, check=False)
     assert done.returncode == 0 and done.stdout.splitlines()[-1] == "18 jobs, 198 rows"
+
+
+def test_recipe_setting():
+    paper, ours = Job(), Job(recipe="robotherd", episodes=20_000)
+    assert "recipe" not in paper.settings() and paper.config() == Job().config()  # paper jobs keep their identity
+    config = ours.config()
+    assert (config.reward, config.q_init, config.mask_noops, config.episodes) == ("time", "optimistic", True, 20_000)
+    assert config.gamma == 0.999 and "-robotherd-" in ours.id
+    assert parse_set("recipe=paper,robotherd") == ("recipe", ("paper", "robotherd"))
+    with pytest.raises(ValueError, match="recipe"):
+        parse_set("recipe=fast")
