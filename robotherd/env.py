@@ -16,8 +16,6 @@ from robotherd.task import PAPER_INITIAL, PAPER_TARGET, REWARDS, HerdingTask, co
 __all__ = ["HerdingEnv"]
 
 _FRAME_SIZE = (640, 360)
-_RED = (214, 39, 40)
-_BLUE = (31, 119, 180)
 
 
 @numba.njit(cache=True)
@@ -267,6 +265,8 @@ class HerdingEnv(gym.Env):
     def _render_frame(self) -> np.ndarray:
         from PIL import Image, ImageDraw
 
+        from robotherd.render import draw_fraction_panel, leader_rgb
+
         w, h = _FRAME_SIZE
         image = Image.new("RGB", (w, h), "white")
         draw = ImageDraw.Draw(image)
@@ -283,15 +283,8 @@ class HerdingEnv(gym.Env):
             draw.text((x0 + 6, y0 + 4), f"{v}: {self.counts[v]}", fill="black")
             if v == self.leader:
                 cx, cy, rad = x0 + cw / 2, y0 + ch / 2, min(cw, ch) * 0.12
-                draw.ellipse([cx - rad, cy - rad, cx + rad, cy + rad], fill=_RED)
-        # Target (red) and current (blue) fraction per vertex, as in the paper's figure 2.
-        px0, px1, base, top = grid_w + pad, w - pad, h - 30, 30
-        slot = (px1 - px0) / self.task.n_vertices
-        for v in range(self.task.n_vertices):
-            x = px0 + v * slot
-            for k, (value, colour) in enumerate(((self.task.target_fractions[v], _RED), (fractions[v], _BLUE))):
-                bx = x + slot * (0.15 + 0.35 * k)
-                draw.rectangle([bx, base - (base - top) * value, bx + slot * 0.3, base], fill=colour)
-            draw.text((x + slot * 0.4, base + 6), str(v), fill="black")
-        draw.line([px0, base, px1, base], fill="black")
+                draw.ellipse([cx - rad, cy - rad, cx + rad, cy + rad], fill=leader_rgb("stay"))
+        scale = h / 720
+        draw_fraction_panel(draw, (grid_w + pad, 30, w - pad, h - int(40 * scale)), self.task.target_fractions,
+                            self.counts, scale)
         return np.asarray(image)

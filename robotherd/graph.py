@@ -45,8 +45,6 @@ class EdgeRates:
         beta: ``(M, K)`` float64, ``beta[(v, u)]`` aligned with ``neighbours``, padded 0.
         conditional: ``(M, K)`` float64, ``beta_k / (1 - sum_{j<k} beta_j)``: the success probability of the k-th
             binomial in the sequential (exact) sampling of the multinomial ``(moves to u_1..u_K, stay)``.
-        log_complement: ``(M, K)`` float64, ``log(1 - conditional)``, precomputed for the sampler (a logarithm per
-            draw would cost as much as the draw).
         sampler: the :class:`robotherd.sampling.BinomialTable` of the distinct values of ``conditional`` (one row
             each, in increasing order, n = 0..256 trials; it does not depend on N).
         sampler_row: ``(M, K)`` int64, the row of ``sampler`` holding ``conditional[v, k]``, padded 0.
@@ -55,7 +53,6 @@ class EdgeRates:
     neighbours: np.ndarray
     beta: np.ndarray
     conditional: np.ndarray
-    log_complement: np.ndarray
     sampler: BinomialTable
     sampler_row: np.ndarray
 
@@ -164,8 +161,7 @@ class Graph:
         probabilities, rows = np.unique(conditional[edge], return_inverse=True)
         sampler_row = np.zeros((m, k_max), dtype=np.int64)
         sampler_row[edge] = rows
-        return EdgeRates(neighbours, rates, conditional, np.log1p(-conditional), binomial_table(probabilities),
-                         sampler_row)
+        return EdgeRates(neighbours, rates, conditional, binomial_table(probabilities), sampler_row)
 
     def to_dict(self) -> dict:
         """A JSON-ready description (adjacency with self-edges, and the grid shape if any)."""

@@ -28,14 +28,51 @@ import numpy as np
 
 from robotherd.files import commit, discard, temporary_beside
 
-__all__ = ["RenderError", "VideoRecorder", "arena_aspect", "choose_gl_backend", "parse_size"]
+__all__ = ["CURRENT_RGB", "LEADER_COLORS", "RenderError", "TARGET_RGB", "VideoRecorder", "arena_aspect",
+           "choose_gl_backend", "draw_fraction_panel", "leader_rgb", "parse_size"]
 
 _PROBE = "import mujoco; c = mujoco.GLContext(16, 16); c.make_current(); c.free()"
 _INSTALL_HINT = ("install Mesa's EGL (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri) or OSMesa "
                  "(apt-get install libosmesa6), or run with --no-video")
 _FRAME_MARGIN = (0.1, 0.3)  # m added to the arena's width and height in the picture: the walls and a margin
-_RED = (214, 39, 40)
-_BLUE = (31, 119, 180)
+TARGET_RGB = (214, 39, 40)
+"""Colour of the target fraction bars (red, as in the paper's figure 2)."""
+CURRENT_RGB = (31, 119, 180)
+"""Colour of the current fraction bars (blue)."""
+LEADER_COLORS = {"stay": (0.9, 0.12, 0.1, 0.85), "move": (0.2, 0.35, 0.95, 0.85)}
+"""RGBA (0..1) of the projected leader while it executes Stay (red) and while it moves (blue)."""
+
+
+def leader_rgb(mode: str) -> tuple[int, int, int]:
+    """The leader's colour in ``mode`` (``"stay"`` or ``"move"``) as 8-bit RGB."""
+    return tuple(int(round(255 * c)) for c in LEADER_COLORS[mode][:3])
+
+
+def draw_fraction_panel(draw, box, target, counts, scale: float = 1.0) -> None:
+    """The target (red) and current (blue) fraction of robots per cell, a pair of bars per cell (paper, fig. 2).
+
+    ``draw`` is a Pillow ``ImageDraw``; ``box = (x0, top, x1, base)`` in pixels, a fraction of 1 reaching ``top``;
+    each cell's robot count is written above its blue bar, its index under the axis and the legend below that
+    (about ``40 * scale`` pixels under ``base``). ``scale`` sizes text and lines (1 for a 720-pixel-high frame).
+    """
+    x0, top, x1, base = box
+    counts = np.asarray(counts)
+    small = _font(max(8, int(16 * scale)))
+    tiny = _font(max(8, int(16 * scale * min(1.0, 6 / len(counts)))))  # bar labels: the bars narrow with M
+    fractions = counts / max(1, counts.sum())
+    slot = (x1 - x0) / len(counts)
+    for v in range(len(counts)):
+        x = x0 + v * slot
+        for k, (value, colour) in enumerate(((target[v], TARGET_RGB), (fractions[v], CURRENT_RGB))):
+            bx = x + slot * (0.1 + 0.4 * k)
+            draw.rectangle([bx, base - (base - top) * value, bx + slot * 0.38, base], fill=colour)
+        draw.text((x + slot * 0.5, base - (base - top) * fractions[v] - int(20 * scale)), str(counts[v]),
+                  fill=CURRENT_RGB, font=tiny)
+        draw.text((x + slot * 0.4, base + int(6 * scale)), str(v), fill="black", font=tiny)
+    draw.line([x0, base, x1, base], fill="black", width=max(1, int(2 * scale)))
+    legend = base + int(22 * scale)
+    draw.text((x0, legend), "target", fill=TARGET_RGB, font=small)
+    draw.text((x0 + (x1 - x0) // 2, legend), "current", fill=CURRENT_RGB, font=small)
 
 
 class RenderError(RuntimeError):
@@ -175,27 +212,13 @@ class VideoRecorder:
         scale = h / 720
         font = _font(max(10, int(22 * scale)))
         small = _font(max(8, int(16 * scale)))
-        tiny = _font(max(8, int(16 * scale * min(1.0, 6 / len(counts)))))  # bar labels: the bars narrow with M
         pad = int(12 * scale)
         label = status.action + (" (epsilon)" if status.random else "")
         draw.text((x0 + pad, pad), f"k = {status.k}", fill="black", font=font)
         draw.text((x0 + pad, pad + int(30 * scale)), label or "start", fill="black", font=font)
         draw.text((x0 + pad, pad + int(64 * scale)), f"t = {time:6.1f} s", fill=(90, 90, 90), font=small)
-        fractions = counts / max(1, counts.sum())
-        base, top = h - int(40 * scale), int(130 * scale)
-        slot = (w - 2 * pad) / len(counts)
-        for v in range(len(counts)):
-            x = x0 + pad + v * slot
-            for k, (value, colour) in enumerate(((self.target[v], _RED), (fractions[v], _BLUE))):
-                bx = x + slot * (0.1 + 0.4 * k)
-                draw.rectangle([bx, base - (base - top) * value, bx + slot * 0.38, base], fill=colour)
-            draw.text((x + slot * 0.5, base - (base - top) * fractions[v] - int(20 * scale)), str(counts[v]),
-                      fill=_BLUE, font=tiny)
-            draw.text((x + slot * 0.4, base + int(6 * scale)), str(v), fill="black", font=tiny)
-        draw.line([x0 + pad, base, x0 + w - pad, base], fill="black", width=max(1, int(2 * scale)))
-        legend = base + int(24 * scale)
-        draw.text((x0 + pad, min(legend, h - int(18 * scale))), "target", fill=_RED, font=small)
-        draw.text((x0 + pad + w // 2, min(legend, h - int(18 * scale))), "current", fill=_BLUE, font=small)
+        draw_fraction_panel(draw, (x0 + pad, int(130 * scale), x0 + w - pad, h - int(40 * scale)), self.target,
+                            counts, scale)
 
     def close(self) -> Path:
         """Repeat the last frame for ``hold`` seconds, finish the MP4, check that it reads back whole and move it

@@ -42,6 +42,7 @@ from robotherd.barriers import BarrierCertificate, BarrierConfig
 from robotherd.control import (PROJECTION_DISTANCE, WHEEL_SPEED_LIMIT, position_controller, projected_points,
                                right_hand_rule, saturate_wheels)
 from robotherd.files import package_data
+from robotherd.render import LEADER_COLORS
 
 __all__ = [
     "MJCF_DIR",
@@ -67,8 +68,6 @@ COLLISION_DISTANCE = 0.135
 """... and reports a collision when two such points are closer than this, m."""
 MIN_START_SEPARATION = 0.12
 """Smallest allowed distance between two initial robot centres, m (the certificate's guarantee)."""
-LEADER_COLORS = {"stay": (0.9, 0.12, 0.1, 0.85), "move": (0.2, 0.35, 0.95, 0.85)}
-"""RGBA of the projected leader disc while it executes Stay and while it moves."""
 
 
 CELL_TINTS = ((0.95, 0.85, 0.65, 1.0), (0.7, 0.88, 0.72, 1.0), (0.7, 0.8, 0.95, 1.0), (0.9, 0.75, 0.85, 1.0))
@@ -161,13 +160,6 @@ class DriveReport:
     """Barrier solves that took the fallback."""
     steps: int = 0
     """Control periods run."""
-    final_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    """(n,) distance from each centre to its goal at the end, m."""
-
-    @property
-    def success(self) -> bool:
-        """Every robot arrived, with no collision and no boundary violation."""
-        return bool(self.arrived.all()) and self.collisions == 0 and self.boundary_violations == 0
 
 
 class Testbed:
@@ -385,4 +377,4 @@ class Testbed:
         self._data.ctrl[self._actuators] = 0.0
         return DriveReport(arrived=arrived, time=self.time - start, min_distance=min_distance,
                            collisions=collisions, boundary_violations=violations, saturations=saturations,
-                           qp_failures=self.barrier.failures - failures_before, steps=steps, final_error=error)
+                           qp_failures=self.barrier.failures - failures_before, steps=steps)

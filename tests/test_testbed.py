@@ -7,6 +7,7 @@ from robotherd import testbed as tb
 from robotherd.arena import ArenaGrid, cell_slots
 from robotherd.barriers import BarrierConfig
 from robotherd.control import AXLE_LENGTH, WHEEL_RADIUS
+from robotherd.render import LEADER_COLORS
 
 CELLS = [(-1.6, 0.0, 0.0, 1.0), (0.0, 1.6, 0.0, 1.0), (-1.6, 0.0, -1.0, 0.0), (0.0, 1.6, -1.0, 0.0)]
 
@@ -113,13 +114,13 @@ def test_poses_leader_and_reset():
     testbed.set_leader_mode("stay")
     testbed.step()
     np.testing.assert_allclose(testbed.data.mocap_pos[0][:2], [0.8, -0.5])
-    np.testing.assert_allclose(testbed.model.geom("leader").rgba, tb.LEADER_COLORS["stay"])
+    np.testing.assert_allclose(testbed.model.geom("leader").rgba, LEADER_COLORS["stay"])
     testbed.set_wheel_speeds(np.full((3, 2), 8.0))
     run_for(testbed, 0.5)
     testbed.reset()
     assert testbed.time == 0.0
     np.testing.assert_allclose(testbed.poses(), initial, atol=1e-3)
-    np.testing.assert_allclose(testbed.model.geom("leader").rgba, tb.LEADER_COLORS["move"])
+    np.testing.assert_allclose(testbed.model.geom("leader").rgba, LEADER_COLORS["move"])
 
 
 def test_bad_input_is_rejected_with_a_clear_message():
