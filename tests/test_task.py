@@ -32,6 +32,22 @@ def test_reward_mse_and_termination():
     assert not by_mu.is_terminal(np.array([3, 3, 3, 1]))
 
 
+def test_fractions_and_the_strict_mse_threshold():
+    task = HerdingTask(n_agents=10)
+    np.testing.assert_array_equal(task.fractions([4, 1, 1, 4]), [0.4, 0.1, 0.1, 0.4])
+    counts = np.array([2, 3, 4, 1])
+    at = task.mse(counts)
+    assert at == pytest.approx((0.1**2 + 0.1**2) / 4)
+    assert not HerdingTask(n_agents=10, mu=at).is_terminal(counts)  # MSE < mu, strictly
+    assert HerdingTask(n_agents=10, mu=float(np.nextafter(at, 1))).is_terminal(counts)
+
+
+def test_whole_counts_allow_the_rounding_of_fraction_times_n():
+    # 0.0627 * 10000 is 627.0000000000001 in floats: whole to within the tolerance 1e-9 N, not to within 1e-9 / N.
+    task = HerdingTask(n_agents=10000, initial=(0.0627, 0.3373, 0.2, 0.4))
+    np.testing.assert_array_equal(task.initial_counts, [627, 3373, 2000, 4000])
+
+
 @pytest.mark.parametrize(
     "kwargs, message",
     [
