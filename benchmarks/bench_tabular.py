@@ -50,6 +50,17 @@ def python_rate(seconds: float = 5.0) -> float:
     return steps / (time.perf_counter() - start)
 
 
+def evaluation_seconds(repeats: int = 5) -> float:
+    """Median wall time of 1000 greedy evaluation runs of the shipped 10-robot sarsa policy (compiled code loaded)."""
+    evaluate("sarsa", runs=1)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        evaluate("sarsa", runs=1000, max_iterations=1000, seed=0)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
 def paper_run_wall() -> float:
     start = time.perf_counter()
     subprocess.run([sys.executable, "-m", "robotherd.train", "--algo", "sarsa", "--agents", "100", "--D", "20",
@@ -107,6 +118,7 @@ def main() -> None:
     print(f"ratio compiled/plain (qlearning, N=100): {rates[(100, 'qlearning')] / plain:.0f}x")
     print(f"N=10^6 / N=100 (qlearning): {rates[(10**6, 'qlearning')] / rates[(100, 'qlearning')]:.2f}")
     print(f"paper run (5000 episodes, N=100, D=20, CLI incl. start-up): {paper_run_wall():.2f} s wall")
+    print(f"1000 evaluation runs of the shipped sarsa policy (N=10): {evaluation_seconds():.3f} s (median of 5)")
 
 
 if __name__ == "__main__":
