@@ -161,6 +161,50 @@ def test_mean_field_step_is_the_expectation_of_the_dtmc_step():
     assert leader == 2
 
 
+IRREGULAR = from_adjacency([[0, 1, 2, 3], [1, 0], [2, 0, 3], [3, 2, 1]])  # 1 and 2 neighbours: padded rows
+IRREGULAR_RATES = IRREGULAR.rates({(0, 1): 0.1, (0, 2): 0.25, (0, 3): 0.05, (1, 0): 0.3, (2, 0): 0.2, (2, 3): 0.1,
+                                   (3, 2): 0.15, (3, 1): 0.2})
+
+
+def test_compiled_mean_field_step_is_the_python_one():
+    fractions = np.array([0.4, 0.1, 0.2, 0.3])
+    for leader in range(4):
+        expected, _ = swarm.mean_field_step(fractions, leader, IRREGULAR.stay, IRREGULAR, IRREGULAR_RATES)
+        got = fractions.copy()
+        assert swarm.mean_field_step_inplace(got, leader, IRREGULAR.stay, IRREGULAR.move, IRREGULAR.stay,
+                                             IRREGULAR_RATES.neighbours, IRREGULAR_RATES.beta) == leader
+        np.testing.assert_array_equal(got, expected)  # bit for bit
+        assert not np.array_equal(got, fractions)
+
+
+@pytest.mark.parametrize("leader", range(4))
+def test_a_single_follower_leaves_to_each_neighbour_with_its_rate(leader):
+    """One follower at the leader (the last binomial has one trial left) on a graph with padded neighbour rows."""
+    b = 100_000
+    counts = np.zeros((b, 4), dtype=np.int64)
+    counts[:, leader] = 1
+    new, _ = swarm.step_batch(counts, np.full(b, leader), np.full(b, IRREGULAR.stay), IRREGULAR, IRREGULAR_RATES,
+                              np.random.default_rng(8))
+    rates = IRREGULAR_RATES.as_dict()
+    expected = np.array([rates.get((leader, u), 0.0) for u in range(4)])
+    expected[leader] = 1 - expected.sum()
+    frequency = new.mean(axis=0)
+    assert np.all(np.abs(frequency - expected) <= 4 * np.sqrt(expected * (1 - expected) / b) + 1e-12), frequency
+
+
+def test_the_count_cores_stream_is_pinned():
+    """The draws of a seeded 200-step batched run, pinned: every seeded result (shipped policies, figures, the
+    testbed's runs) follows from this stream, so a change to it (an extra uniform, a reordered draw) must be made
+    on purpose and this number updated with it."""
+    rng = np.random.default_rng(9)
+    counts, leaders = np.tile([4, 1, 1, 4], (64, 1)), np.zeros(64, dtype=np.int64)  # cells often empty
+    total = np.zeros(4, dtype=np.int64)
+    for _ in range(200):
+        counts, leaders = swarm.step_batch(counts, leaders, rng.integers(5, size=64), GRID, RATES, rng)
+        total += counts[::7].sum(axis=0)
+    assert total.tolist() == [5587, 3631, 4953, 5829]
+
+
 def test_same_seed_same_trajectory():
     def trajectory(seed):
         rng = np.random.default_rng(seed)
