@@ -17,6 +17,8 @@ def test_default_grid_cells():
     np.testing.assert_array_equal(g.cell_of(points), [0, 1, 2, 3, 3, 0])
     assert g.bounds(1) == (0.0, 1.6, 0.0, 1.0) and g.bounds(2) == (-1.6, 0.0, -1.0, 0.0)
     np.testing.assert_array_equal(g.counts(points), [2, 1, 1, 2])
+    outside = np.array([[-2.0, 1.5], [2.0, 1.5], [-2.0, -1.5], [2.0, -1.5]])  # beyond each corner: clipped
+    np.testing.assert_array_equal(g.cell_of(outside), [0, 1, 2, 3])
 
 
 @pytest.mark.parametrize("rows, cols, width, height", [(2, 2, 3.2, 2.0), (3, 3, 3.2, 2.0), (4, 4, 3.2, 2.0),

@@ -100,6 +100,8 @@ def test_counts_and_decisions_come_from_the_poses_in_mujoco():
     def after(record):  # the record's counts are the poses' at the end of iteration k, which decide k + 1
         recounts.append(_counts_from_mujoco(supervisor.testbed))
         assert record.counts == recounts[-1], record.k
+        xy = [supervisor.testbed.data.joint(f"robot{i}/root").qpos[:2] for i in range(10)]
+        np.testing.assert_allclose(np.array(record.poses)[:, :2], xy, rtol=0, atol=6e-7)  # to the micrometre
         records.append(record)
         _push_a_robot_into_another_cell(supervisor.testbed, rng)  # shows in k + 1's counts unless it drives back
 
