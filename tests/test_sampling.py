@@ -38,7 +38,7 @@ def _draw_tabulated(k, n, row, table, rng):
     return out
 
 
-@pytest.mark.parametrize("n,p", [(40, 0.1), (7, 0.111), (400, 0.1), (100000, 0.111), (50, 0.8), (3000, 0.7)])
+@pytest.mark.parametrize("n,p", [(40, 0.1), (7, 0.111), (400, 0.1), (100000, 0.111), (50, 0.8), (50, 0.9), (3000, 0.7)])
 def test_fast_binomial_has_the_binomial_distribution(n, p):
     x = _draw(200_000, n, p, np.log1p(-p), np.random.default_rng(11))
     assert x.min() >= 0 and x.max() <= n

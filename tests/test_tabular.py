@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from robotherd.graph import grid
-from robotherd.tabular import TrainConfig, new_state, state_index, table_shape, train
+from robotherd.tabular import (TrainConfig, action_options, epsilon_greedy, new_state, state_index, table_shape,
+                               train)
 from robotherd.task import HerdingTask
 
 
@@ -54,12 +55,20 @@ def test_one_update_differs_as_the_two_rules_say(reward):
 
 
 def test_sarsa_bootstraps_from_the_taken_action_qlearning_from_the_max():
+    # alpha=1: Q = R + gamma * (Q(S',A') for SARSA, max_a Q(S',a) for Q-learning): never more for SARSA, and less
+    # whenever the random A' is not the max (some of the seeds).
+    values = [_one_random_step(seed) for seed in range(10)]
+    assert all(new_q >= new_s for new_s, new_q in values)
+    assert any(new_q > new_s for new_s, new_q in values)
+
+
+def _one_random_step(seed):
     task = _tiny_task()
     shape = table_shape(task)
     out = {}
     for algo in ("sarsa", "qlearning"):
         # epsilon=1: every action random; one step from leader's start, then truncation.
-        config = TrainConfig(algo=algo, alpha=1.0, gamma=0.5, epsilon=1.0, episodes=1, max_iterations=1, seed=3)
+        config = TrainConfig(algo=algo, alpha=1.0, gamma=0.5, epsilon=1.0, episodes=1, max_iterations=1, seed=seed)
         state = new_state(task, config)
         q = state.q.reshape(shape)
         q[...] = np.arange(q.size, dtype=float).reshape(shape) % 7 - 3.0
@@ -70,8 +79,7 @@ def test_sarsa_bootstraps_from_the_taken_action_qlearning_from_the_max():
     # Same seed: same start, same first action, same transition; only the bootstrap term differs.
     assert out["sarsa"][0] == out["qlearning"][0]
     idx = out["sarsa"][0]
-    new_s, new_q = out["sarsa"][2][idx], out["qlearning"][2][idx]
-    assert new_q >= new_s  # alpha=1: Q = R + gamma * (Q(S',A') vs max_a Q(S',a))
+    return out["sarsa"][2][idx], out["qlearning"][2][idx]
 
 
 def test_state_index_is_the_c_order_flattening():
@@ -168,3 +176,21 @@ def test_only_the_available_actions_are_learned(algo, model):
     valid = task.graph.valid
     assert np.all(result.q[..., ~valid] == 0)  # moves off the grid: never taken, never updated
     assert np.count_nonzero(result.q[..., valid]) > 0
+
+
+def test_epsilon_greedy_explores_uniformly_and_breaks_ties_uniformly():
+    # Vertex 1 of the 2x2 grid offers Left (0), Down (3) and Stay (4); Down and Stay tie for the max.
+    options, n_options = action_options(grid(2, 2))
+    q = np.zeros((1, 5))
+    q[0] = [1.0, 9.0, -5.0, 4.0, 4.0]  # Right (9) is not available at vertex 1: never chosen
+    rng = np.random.default_rng(10)
+    draws = 60_000
+    picks = [epsilon_greedy(q, 0, options, 1, n_options[1], 0.3, rng) for _ in range(draws)]
+    actions = np.array([a for a, _ in picks])
+    explored = np.array([e for _, e in picks])
+    expected = {0: 0.1, 3: 0.1 + 0.35, 4: 0.1 + 0.35}  # 0.3 / 3 explored each, 0.7 / 2 greedy for each tied one
+    assert set(np.unique(actions)) == set(expected)
+    for action, p in expected.items():
+        assert abs(np.mean(actions == action) - p) < 5 * np.sqrt(p * (1 - p) / draws), action
+    assert abs(explored.mean() - 0.3) < 5 * np.sqrt(0.21 / draws)
+    assert np.all(np.isin(actions[~explored], [3, 4]))
