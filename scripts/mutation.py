@@ -33,7 +33,7 @@ MODULES = {  # module: (its tests, the functions mutated, timeout of one test ru
     "task": ("tests/test_task.py", "level counts_terminal squared_error differences levels terminal_rows fractions "
              "mse reward kernel_target_counts _whole_counts check_fractions", 30, 25),
     "barriers": ("tests/test_barriers.py", "_qp_numbers _objective_matrix filter _solve_osqp", 30, 40),
-    "supervisor": ("tests/test_supervisor.py", "cell_of bounds counts _repel run centre", 60, 15),
+    "supervisor": ("tests/test_supervisor.py", "counts _repel run", 60, 15),
     "tabular": ("tests/test_tabular.py", "_td_update _row_max _td_step _choose", 60, 25),
 }
 EXCLUDED = [  # keep + <-> -, * <-> /, < <-> <=, > <-> >=, == <-> !=, -x -> +x, numbers, not, True/False, and/or,

@@ -154,4 +154,4 @@ def test_a_larger_arena_moves_walls_and_barrier_boundary():
     assert testbed.model.geom("wall_east").pos[0] == pytest.approx(2.42)
     assert np.abs(testbed.initial[:, 0]).max() > 1.6  # the default placement uses the room
     report = testbed.drive_to(np.vstack(grid.slots(20))[::9][:20], timeout=60.0)
-    assert report.success and report.qp_failures == 0
+    assert report.arrived.all() and report.collisions == report.boundary_violations == report.qp_failures == 0
