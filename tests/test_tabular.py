@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from robotherd.graph import grid
-from robotherd.tabular import (TrainConfig, action_options, epsilon_greedy, new_state, state_index, table_shape,
-                               train)
+from robotherd.tabular import (TrainConfig, action_options, epsilon_greedy, greedy_action, new_state, state_index,
+                               table_shape, train)
 from robotherd.task import HerdingTask
 
 
@@ -194,3 +194,11 @@ def test_epsilon_greedy_explores_uniformly_and_breaks_ties_uniformly():
         assert abs(np.mean(actions == action) - p) < 5 * np.sqrt(p * (1 - p) / draws), action
     assert abs(explored.mean() - 0.3) < 5 * np.sqrt(0.21 / draws)
     assert np.all(np.isin(actions[~explored], [3, 4]))
+
+
+def test_greedy_action_is_the_lowest_of_the_tied_available_actions():
+    options, n_options = action_options(grid(2, 2))
+    q = np.array([[1.0, 9.0, -5.0, 4.0, 4.0]])  # at vertex 1 (Left, Down, Stay): Down and Stay tie
+    assert greedy_action(q, 0, options, 1, n_options[1]) == 3
+    q[0, 0] = 4.0  # now Left ties too
+    assert greedy_action(q, 0, options, 1, n_options[1]) == 0
