@@ -202,3 +202,17 @@ def test_greedy_action_is_the_lowest_of_the_tied_available_actions():
     assert greedy_action(q, 0, options, 1, n_options[1]) == 3
     q[0, 0] = 4.0  # now Left ties too
     assert greedy_action(q, 0, options, 1, n_options[1]) == 0
+
+
+def test_qlearning_chooses_from_the_updated_row_after_a_step_that_returns_to_its_state():
+    # Both robots at vertex 1 of a 1x2 grid; a Stay at the empty vertex 0 changes nothing: S' = S. The update of
+    # Q(S, Stay) makes Right greedy there, so the next action is Right (chosen from the updated row), and Q(S, Right)
+    # is then updated too: 49.5 when the leader starts at 0, 1.75 when it starts at 1 (goes Left first).
+    task = HerdingTask(grid(1, 2), 0.4, 2, (0.0, 1.0), (0.5, 0.5), D=2, exact=True)
+    config = TrainConfig(algo="qlearning", alpha=1.0, gamma=0.5, epsilon=0.0, episodes=1, max_iterations=3, seed=0)
+    state = new_state(task, config)
+    q = state.q.reshape(table_shape(task))
+    q[0, 2, 0, [1, 4]] = [9.0, 10.0]  # leader at the empty vertex 0: Right 9, Stay 10
+    q[0, 2, 1, [0, 4]] = [100.0, -50.0]  # leader with the robots: Left
+    result = train(task, config, state=state).q.reshape(q.shape)
+    assert result[0, 2, 0, 1] in (49.5, 1.75)
