@@ -9,10 +9,21 @@ State and table
 
 Actions: the leader's action set at its vertex v is the paper's ``A_v`` (eq. 4; :attr:`robotherd.graph.Graph.valid`): the moves
 along an out-edge of v and Stay. On the 2x2 grid a corner has Right or Left, Down or Up, and Stay; a move off the
-grid is never chosen, so its table entries are never updated and stay 0.
+grid is never chosen, so its table entries are never updated and keep their initial value. With ``mask_noops``
+Stay is left out too while the leader's cell is empty (it would change nothing: a greedy Stay there loops for ever).
 
-Updates, with reward ``R = -sum_v (n_v/N - T_v)^2`` observed after the step, ``v'`` the leader's vertex in ``S'``
-and ``Q(terminal, .) = 0``::
+Rewards (``reward``): ``paper``, ``R = -sum_v (n_v/N - T_v)^2`` observed after the step, or ``time``, ``R = -1``
+per iteration, whose optimum (gamma -> 1) is the fewest expected iterations, the figure the tests report and
+:mod:`robotherd.optimal` minimises.
+
+Untried actions (``q_init``): ``zero``, the paper's table of zeros, leaves an action never tried with the top value
+of its row when every reward is negative, so it wins the greedy choice and can trap a test run. ``pessimistic``
+starts every entry below any return, so a tried action always beats an untried one; ``optimistic`` (the recipe's)
+learns from zeros, which under the time reward are above every return, so that greedy learning tries each action it
+meets, and writes the entries never updated at the pessimistic value when training ends, so that no untried action
+is ever greedy when the policy acts (:meth:`TrainConfig.untried_value` proves both).
+
+Updates, with ``v'`` the leader's vertex in ``S'`` and ``Q(terminal, .) = 0``::
 
     SARSA (eq. 8)        Q(S,A) <- Q(S,A) + alpha [R + gamma Q(S',A')                 - Q(S,A)]
     Q-learning (eq. 9)   Q(S,A) <- Q(S,A) + alpha [R + gamma max_{a in A_v'} Q(S',a)  - Q(S,A)]
@@ -24,12 +35,14 @@ bootstraps as usual.
 
 Episodes and randomness
     Every episode starts from the task's initial counts with the leader at a vertex drawn uniformly
-    (``floor(M U)``, one uniform). Actions are epsilon-greedy over ``A_v`` with one uniform ``X`` per choice (drawn
+    (``floor(M U)``, one uniform); with ``random_starts`` > 0 that fraction of the episodes starts instead from a
+    uniformly random composition of N (:func:`random_composition`; one more uniform per episode decides which,
+    none when the fraction is 0 or 1). Actions are epsilon-greedy over ``A_v`` with one uniform ``X`` per choice (drawn
     when epsilon > 0 or the greedy action is tied): ``X < epsilon`` picks the ``floor(|A_v| X / epsilon)``-th
     available action, otherwise the greedy one among ``A_v``, ties broken by the
     ``floor(ties (X - epsilon) / (1 - epsilon))``-th tied action; given its branch
-    each scaled ``X`` is uniform, so this is the usual rule. Epsilon is fixed per episode by the schedule
-    (:meth:`TrainConfig.epsilons`). The repulsion is :func:`robotherd.swarm.repel`, inlined into the loop: the
+    each scaled ``X`` is uniform, so this is the usual rule. Epsilon and alpha are fixed per episode by their
+    schedules (:meth:`TrainConfig.epsilons`, :meth:`TrainConfig.alphas`). The repulsion is :func:`robotherd.swarm.repel`, inlined into the loop: the
     exact sequential-binomial multinomial, binomials of at most 256 trials drawn with one uniform from the rates'
     tabulated CDFs, larger ones by :func:`robotherd.sampling.binomial` (:mod:`robotherd.sampling`).
 
