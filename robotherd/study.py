@@ -21,8 +21,10 @@ def _pooled(rows) -> dict:
     runs = sum(r["runs"] for r in rows)
     mean = sum(r["mean"] * r["runs"] for r in rows) / runs
     square = sum((r["std"] ** 2 + r["mean"] ** 2) * r["runs"] for r in rows) / runs
+    optima = {r.get("optimum") for r in rows}
     return {"mean": mean, "std": math.sqrt(max(square - mean * mean, 0.0)),
-            "success_rate": sum(r["success_rate"] * r["runs"] for r in rows) / runs, "rows": len(rows)}
+            "success_rate": sum(r["success_rate"] * r["runs"] for r in rows) / runs, "rows": len(rows),
+            "optimum": optima.pop() if len(optima) == 1 else None}
 
 
 def _group(rows, *keys) -> dict:
@@ -33,10 +35,13 @@ def _group(rows, *keys) -> dict:
     return {key: _pooled(group) for key, group in groups.items()}
 
 
-def _series(rows, match: Mapping, x: str) -> tuple[list, list, list]:
+def _series(rows, match: Mapping, x: str) -> tuple[list, list, list, list]:
+    """``(xs, means, stds, optima)`` of the pooled rows matching ``match`` along ``x`` (an optimum None where
+    the sweep has none)."""
     pooled = _group([r for r in rows if all(r[k] == v for k, v in match.items())], x)
     xs = sorted(k[0] for k in pooled)
-    return xs, [pooled[(v,)]["mean"] for v in xs], [pooled[(v,)]["std"] for v in xs]
+    return (xs, [pooled[(v,)]["mean"] for v in xs], [pooled[(v,)]["std"] for v in xs],
+            [pooled[(v,)]["optimum"] for v in xs])
 
 
 def figure_png(rows: Sequence[dict], kind: str, settings: Sequence[str]) -> bytes:
@@ -97,11 +102,14 @@ def draw_figure(rows: Sequence[dict], kind: str, settings: Sequence[str]):
             for k, value in enumerate(values(series)):
                 if facet.get(series, value) != value:
                     continue
-                xs, means, stds = _series(rows, {"algo": algo, series: value, **facet}, x)
+                xs, means, stds, optima = _series(rows, {"algo": algo, series: value, **facet}, x)
                 if not xs:
                     continue
                 color = colors[k % len(colors)]
                 ax.plot(xs, means, "o-", color=color, ms=4, lw=1.2, label=f"${symbol}={value:g}$")
+                known = [(v, o) for v, o in zip(xs, optima) if o is not None]
+                if known:  # the exact optimum of the same task (robotherd.optimal), dashed
+                    ax.plot(*zip(*known), "--", color=color, lw=1.0, label=f"optimum, ${symbol}={value:g}$")
                 if band:
                     low = [max(m - s, 1.0 if logy else 0.0) for m, s in zip(means, stds)]  # iterations >= 0
                     ax.fill_between(xs, low, [m + s for m, s in zip(means, stds)], color=color, alpha=0.2, lw=0)
@@ -381,9 +389,17 @@ def report_markdown(data: Mapping[str, Sequence[dict]]) -> str:
 def _points(name: str, rows) -> str:
     keys = {"fig4": ("algo", "D", "mu"), "fig5": ("algo", "beta", "test_n"),
             "fig6": ("algo", "beta", "train_n", "test_n")}[name]
-    head = "| " + " | ".join(keys) + " | mean | std | median | success |"
-    lines = [head, "|" + " --- |" * (len(keys) + 4)]
+    if len({r.get("recipe", "paper") for r in rows}) > 1:
+        keys = ("recipe", *keys)
+    optimum = any(r.get("optimum") is not None for r in rows)
+    extra = " optimum | ratio |" if optimum else ""
+    head = "| " + " | ".join(keys) + " | mean | std | median | success |" + extra
+    lines = [head, "|" + " --- |" * (len(keys) + 4 + 2 * optimum)]
     for r in rows:
-        lines.append("| " + " | ".join(f"{r[k]:g}" if isinstance(r[k], float) else str(r[k]) for k in keys) +
-                     f" | {r['mean']:.1f} | {r['std']:.1f} | {r['median']:g} | {100 * r['success_rate']:.1f} % |")
+        line = ("| " + " | ".join(f"{r[k]:g}" if isinstance(r[k], float) else str(r.get(k, "paper")) for k in keys)
+                + f" | {r['mean']:.1f} | {r['std']:.1f} | {r['median']:g} | {100 * r['success_rate']:.1f} % |")
+        if optimum:
+            best = r.get("optimum")
+            line += f" {best:.2f} | {r['mean'] / best:.2f} |" if best is not None else " | |"
+        lines.append(line)
     return "\n".join(lines)

@@ -39,7 +39,9 @@ Files, under the output folder ``OUT`` (results may go elsewhere with ``results`
     OUT/jobs/JOB.json         the job's settings, training figures and one evaluation per tested N
     RESULTS/NAME.csv          one row per (job, tested N): every setting, then mean, std, median, p90,
                               success_rate, trapped_states (:func:`trapped_states`), train_steps,
-                              train_seconds, eval_seconds, policy (relative path)
+                              train_seconds, eval_seconds, optimum (the exact optimal expected iterations
+                              of the tested task, for N <= 100; empty above), policy (relative path)
+    OUT/optima.json           the optima solved so far, by beta, N and mu (a rerun reuses them)
     RESULTS/NAME.png          the figure of the sweep's kind (fig4, fig5 or fig6)
     RESULTS/report.md         the paper's section-3 trends checked against whichever of fig4.csv, fig5.csv,
                               fig6.csv RESULTS holds
@@ -195,7 +197,7 @@ MAX_JOBS = 10_000
 CSV_COLUMNS = ["job", *[n for n in _JOB_FIELDS if n != "test_n"][:3], "test_n",
                *[n for n in _JOB_FIELDS if n != "test_n"][3:],
                "mean", "std", "median", "p90", "success_rate", "trapped_states", "train_steps", "train_seconds",
-               "eval_seconds", "policy"]
+               "eval_seconds", "optimum", "policy"]
 
 
 def _parse_value(key: str, text: str):
@@ -455,6 +457,36 @@ def _rows(jobs: Sequence[Job], records: Mapping[str, dict], out: Path, results: 
     return rows
 
 
+OPTIMUM_MAX_N = 100
+"""Tested N up to which the CSV gives the exact optimum (:func:`robotherd.optimal.solve`; N=100 takes about a
+minute and 0.7 GB, once per (beta, N, mu): the values are kept in ``OUT/optima.json``)."""
+
+
+def _optimum_key(row: Mapping) -> str:
+    return f"beta={row['beta']!r} n={row['test_n']} mu={row['mu']!r}"
+
+
+def _optima(out: Path, rows: Sequence[dict]) -> dict[str, float]:
+    """The optimal expected iterations of every tested (beta, N <= :data:`OPTIMUM_MAX_N`, mu), from
+    ``OUT/optima.json`` or solved now (and added to it)."""
+    from robotherd.optimal import solve
+
+    path = out / "optima.json"
+    try:
+        known = json.loads(path.read_text())
+    except (OSError, ValueError):
+        known = {}
+    wanted = {_optimum_key(r): r for r in rows if r["test_n"] <= OPTIMUM_MAX_N}
+    missing = [k for k in wanted if not isinstance(known.get(k), float)]
+    for key in missing:
+        r = wanted[key]
+        known[key] = solve(HerdingTask(beta=r["beta"], n_agents=r["test_n"], initial=PAPER_INITIAL,
+                                       target=PAPER_TARGET, mu=r["mu"])).expected_iterations
+    if missing:
+        atomic_write(path, (json.dumps(known, indent=1, sort_keys=True) + "\n").encode())
+    return {k: known[k] for k in wanted}
+
+
 def _write_csv(path: Path, rows: Sequence[dict]) -> None:
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, CSV_COLUMNS, lineterminator="\n")
@@ -473,6 +505,9 @@ def read_csv(path: str | Path) -> list[dict]:
             kind = _KINDS.get(key, float if key not in ("job", "policy") else str)
             if key in ("train_steps", "trapped_states"):
                 kind = int
+            if key == "optimum" and value == "":
+                row[key] = None  # a tested N above OPTIMUM_MAX_N
+                continue
             row[key] = kind(value) if kind is not str else value
     return rows
 
@@ -568,6 +603,9 @@ def run_sweep(sweep: Sweep, out: str | Path, results: str | Path | None = None, 
         failed = _run_on_dask(todo, out, records, scheduler, workers, bar, on_start, kept)
     results.mkdir(parents=True, exist_ok=True)
     rows = _rows(jobs, records, out, results)
+    optima = _optima(out, rows)
+    for row in rows:
+        row["optimum"] = optima.get(_optimum_key(row))
     csv_path = results / f"{sweep.name}.csv"
     _write_kept(csv_path, lambda path: _write_csv(path, rows), kept)
     figure = None

@@ -18,6 +18,7 @@ from robotherd import sweep as sweep_module
 from robotherd.evaluate import evaluate
 from robotherd.policy import load_policy
 from robotherd.graph import grid
+from robotherd.optimal import solve
 from robotherd.sweep import (CSV_COLUMNS, PROG, Job, _write_csv, main, parse_set, preset, run_job, run_sweep,
                              trapped_states, write_report)
 
@@ -101,6 +102,10 @@ def test_tiny_on_a_local_cluster_then_a_rerun_skips_everything_and_a_lost_job_fi
                      seed=job.test_seed)
     assert float(row["mean"]) == again.mean and float(row["std"]) == again.std
     assert policy.metadata["training"]["seed"] == job.seed and policy.task.n_agents == job.train_n
+    # the optimum column: the exact optimum of the tested task, solved once per (beta, N, mu)
+    tested = job.task(int(row["test_n"]))
+    assert float(row["optimum"]) == pytest.approx(solve(tested).expected_iterations)
+    assert set(json.loads((out / "optima.json").read_text())) == {f"beta=0.1 n={n} mu=0.005" for n in (10, 20)}
 
     before = first.csv.read_bytes()
     figure = first.figure.read_bytes()
