@@ -16,7 +16,9 @@ is ``D`` up to rounding: each ``F_v`` is within 1/2 of ``D S_v``, so ``D - M/2 <
 
 * ``0 .. C-1``: every composition of ``D``, by rank (``C = C(D+M-1, M-1)``), and
 * ``C .. C+E-1``: the ``E`` level vectors with ``sum F != D`` that rounding reaches (:func:`reachable_off_sum`),
-  in increasing order of their code ``sum_v F_v (D+1)^(M-1-v)``, found by binary search.
+  in increasing order of their code ``sum_v F_v (D+1)^(M-1-v)``, found through a lookup array per sum indexed by
+  the rank among the compositions of that sum (a binary search per step would cost the trainer a third of its
+  speed).
 
 ``F`` is reachable at ``N`` iff some composition ``n`` of ``N`` rounds to it: each level ``phi`` is the rounding of
 the counts ``lo(phi) .. hi(phi)`` (an interval, as the rounding is monotone), so iff ``sum lo(F_v) <= N <=
@@ -33,7 +35,10 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-__all__ = ["LevelIndex", "all_compositions", "binomials", "count", "level_row", "rank", "ranks",
+DENSE_MAP_LIMIT = 2 ** 20
+"""Largest ``(D+1)^M`` for which a :class:`LevelIndex` keeps a dense code-to-row map (8 MB of int64)."""
+
+__all__ = ["DENSE_MAP_LIMIT", "LevelIndex", "all_compositions", "binomials", "count", "level_row", "rank", "ranks",
            "reachable_off_sum", "unrank"]
 
 
@@ -184,21 +189,34 @@ def reachable_off_sum(D: int, parts: int, n_agents: int | None) -> np.ndarray:
 
 
 @numba.njit(cache=True, inline="always")
-def level_row(f, D, table, off_sum):
-    """The row of the level vector ``f`` in a :class:`LevelIndex` (its ``D``, ``table`` and ``off_sum``), -1 when
-    ``f`` is not in it."""
+def level_row(f, D, dense, table, starts, lookup, first_sum):
+    """The row of the level vector ``f`` in a :class:`LevelIndex` (its ``D`` and ``kernel``), -1 when ``f`` is not
+    in it. With a ``dense`` map (small grids) the row is ``dense[code(f)]``, one load and no data-dependent branch.
+    Otherwise one pass computes the sum ``s`` and the rank of ``f`` among the compositions of ``s``; at ``s = D``
+    the rank is the row, else ``lookup`` maps it to the row (no search: a step of the trainer computes a row)."""
+    m = f.shape[0]
+    if dense.shape[0] > 0:
+        code = 0
+        for j in range(m):
+            code = code * (D + 1) + f[j]
+        return dense[code]
     s = 0
-    for k in range(f.shape[0]):
-        s += f[k]
+    r = 0
+    c = -1
+    limit = table.shape[0]
+    for j in range(m):
+        x = f[j]
+        s += x
+        if j < m - 1:
+            c += x + 1
+            if c < limit:  # beyond it the sum is past every indexed one and the rank is not used
+                r += table[c, j + 1]
     if s == D:
-        return rank(f, table)
-    code = 0
-    for k in range(f.shape[0]):
-        code = code * (D + 1) + f[k]
-    k = np.searchsorted(off_sum, code)
-    if k < off_sum.shape[0] and off_sum[k] == code:
-        return table[D + f.shape[0] - 1, f.shape[0] - 1] + k
-    return -1
+        return r
+    k = s - first_sum
+    if k < 0 or k >= starts.shape[0] - 1 or starts[k] == starts[k + 1]:
+        return -1
+    return lookup[starts[k] + r]
 
 
 @dataclass(frozen=True, eq=False)
@@ -209,26 +227,54 @@ class LevelIndex:
         D: the discretization.
         parts: M, the number of cells.
         n_agents: N, or None for the mean field.
-        table: :func:`binomials` for compositions of D (int64, read-only).
-        off_sum: :func:`reachable_off_sum` (int64, read-only).
+        off_sum: :func:`reachable_off_sum`, the codes of rows ``C, C+1, ...`` (int64, read-only).
+        table: :func:`binomials` for compositions of up to the largest sum in the index (int64, read-only).
+        first_sum, starts, lookup: for each sum ``s = first_sum + k`` of an off-sum row, ``lookup[starts[k] +
+            rank]`` is the row of the composition of ``s`` with that rank, or -1 (``starts[k] == starts[k+1]``:
+            no row has that sum). The lookup holds ``C(s+M-1, M-1)`` entries per such sum.
+        dense: when ``(D+1)^M <= DENSE_MAP_LIMIT``, the row (or -1) of every code ``sum_v F_v (D+1)^(M-1-v)``,
+            int64, read-only; else empty. (On the 2x2 grid this keeps a row at the cost of the dense table's.)
     """
 
     D: int
     parts: int
     n_agents: int | None
-    table: np.ndarray
     off_sum: np.ndarray
+    table: np.ndarray
+    first_sum: int
+    starts: np.ndarray
+    lookup: np.ndarray
+    dense: np.ndarray
 
     @classmethod
     def build(cls, D: int, parts: int, n_agents: int | None) -> LevelIndex:
         if D < 1 or parts < 1 or (n_agents is not None and n_agents < 1):
             raise ValueError(f"a level index needs D >= 1, M >= 1 and N >= 1 (or None), got D={D}, M={parts}, "
                              f"N={n_agents}")
-        table = binomials(D, parts)
         off_sum = reachable_off_sum(D, parts, n_agents)
-        for array in (table, off_sum):
+        levels = _decode(off_sum, D, parts)
+        sums = levels.sum(axis=1)
+        first, last = (int(sums.min()), int(sums.max())) if len(sums) else (D, D)
+        table = binomials(max(D, last), parts)
+        starts, pieces = [0], []
+        for s in range(first, last + 1):
+            here = np.flatnonzero(sums == s)
+            piece = np.full(count(s, parts) if here.size else 0, -1, dtype=np.int64)
+            if here.size:
+                piece[ranks(levels[here], s)] = count(D, parts) + here
+            pieces.append(piece)
+            starts.append(starts[-1] + piece.size)
+        lookup = np.concatenate(pieces) if pieces else np.zeros(0, dtype=np.int64)
+        starts = np.array(starts, dtype=np.int64)
+        dense = np.zeros(0, dtype=np.int64)
+        if (D + 1) ** parts <= DENSE_MAP_LIMIT:
+            dense = np.full((D + 1) ** parts, -1, dtype=np.int64)
+            codes = np.concatenate([all_compositions(D, parts) @ (D + 1) ** np.arange(parts - 1, -1, -1), off_sum])
+            dense[codes] = np.arange(len(codes))
+        for array in (off_sum, table, starts, lookup, dense):
             array.setflags(write=False)
-        return cls(int(D), int(parts), None if n_agents is None else int(n_agents), table, off_sum)
+        return cls(int(D), int(parts), None if n_agents is None else int(n_agents), off_sum, table, first, starts,
+                   lookup, dense)
 
     @property
     def n_compositions(self) -> int:
@@ -240,12 +286,17 @@ class LevelIndex:
         """Number of rows."""
         return self.n_compositions + len(self.off_sum)
 
+    @property
+    def kernel(self) -> tuple:
+        """``(dense, table, starts, lookup, first_sum)``: what :func:`level_row` takes after ``f`` and ``D``."""
+        return self.dense, self.table, self.starts, self.lookup, self.first_sum
+
     def row(self, levels) -> int:
         """The row of one level vector (ValueError if it is not in the index)."""
         f = np.asarray(levels, dtype=np.int64)
         if f.shape != (self.parts,) or np.any(f < 0) or np.any(f > self.D):
             raise ValueError(f"levels {f.tolist()} must be {self.parts} whole numbers in 0..{self.D}")
-        row = level_row(f, self.D, self.table, self.off_sum)
+        row = level_row(f, self.D, *self.kernel)
         if row < 0:
             raise ValueError(f"levels {f.tolist()} (sum {int(f.sum())}) are not reachable with D={self.D}, "
                              f"N={self.n_agents}")
@@ -253,8 +304,13 @@ class LevelIndex:
 
     def levels(self) -> np.ndarray:
         """The level vector of every row, ``(size, M)`` int64."""
-        digits = np.empty((len(self.off_sum), self.parts), dtype=np.int64)
-        code = self.off_sum.copy()
-        for v in range(self.parts - 1, -1, -1):
-            code, digits[:, v] = np.divmod(code, self.D + 1)
-        return np.vstack([all_compositions(self.D, self.parts), digits])
+        return np.vstack([all_compositions(self.D, self.parts), _decode(self.off_sum, self.D, self.parts)])
+
+
+def _decode(codes: np.ndarray, D: int, parts: int) -> np.ndarray:
+    """Level vectors ``(len(codes), M)`` of codes ``sum_v F_v (D+1)^(M-1-v)``."""
+    digits = np.empty((len(codes), parts), dtype=np.int64)
+    code = np.asarray(codes, dtype=np.int64).copy()
+    for v in range(parts - 1, -1, -1):
+        code, digits[:, v] = np.divmod(code, D + 1)
+    return digits

@@ -85,7 +85,9 @@ def _evaluate_kernel(q, epsilon, mask_noops, runs, max_iterations, task, rng, it
         done = counts_terminal(counts, sq, task.exact, task.target_counts, task.mu)
         k = 0
         while not done and k < max_iterations:
-            a = choose_action(q, state_row(levels, leader, D), task.options, leader,
+            s = state_row(levels, leader, D, task.row_dense, task.row_table, task.row_starts, task.row_lookup,
+                          task.row_first_sum, task.unseen)
+            a = choose_action(q, s, task.options, leader,
                               n_choices(task.n_options, leader, mask_noops, counts[leader] == 0), epsilon, rng)
             leader = step_inplace(counts, leader, a, task.move, task.stay, task.repulsion, rng)
             k += 1
@@ -134,7 +136,7 @@ def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 
     iterations = np.zeros(runs, dtype=np.int64)
     terminated = np.zeros(runs, dtype=np.bool_)
     start = time.perf_counter()
-    arrays = task_arrays(task)
+    arrays = task_arrays(task, index=policy.index)
     for first in range(0, runs, _CHUNK_RUNS):  # back in Python between chunks, where a Ctrl-C is seen
         last = min(first + _CHUNK_RUNS, runs)
         _evaluate_kernel(policy.flat, float(epsilon), policy.mask_noops, last - first, int(max_iterations), arrays, rng,

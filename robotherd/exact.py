@@ -76,7 +76,8 @@ def greedy_weights(policy: Policy, task: HerdingTask, space: CompositionSpace) -
     """``(S, M, A)``: the probability of each action of the greedy policy at every ``(n, l)``; tied greedy actions
     share evenly, unavailable actions (off the grid, or Stay in an empty cell when the policy masks no-ops) get 0."""
     graph = task.graph
-    rows = count_rows(space.counts, task.n_agents, policy.task.D)  # (S, M)
+    index = policy.index
+    rows = count_rows(space.counts, task.n_agents, policy.task.D, *index.kernel, index.size)  # (S, M)
     values = policy.flat[rows]  # (S, M, A)
     available = np.broadcast_to(graph.valid, values.shape).copy()
     if policy.mask_noops:

@@ -66,6 +66,7 @@ from scipy.stats import binom
 from robotherd import cli, compositions, files
 from robotherd.graph import EdgeRates, Graph, grid
 from robotherd.policy import save_policy
+from robotherd.tabular import table_shape
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
 __all__ = [
@@ -405,32 +406,32 @@ def solve(
 
 
 def policy_table(solution: OptimalSolution) -> tuple[np.ndarray, HerdingTask]:
-    """The optimal policy as a dense Q table for :mod:`robotherd.policy`, and the task it is indexed by.
+    """The optimal policy as a Q table for :mod:`robotherd.policy`, and the task it is indexed by.
 
-    The task is ``solution.task`` with ``D = N``, so ``F_v = floor(N n_v / N + 1/2) = n_v``: the table's state
-    axes are the counts themselves. ``Q(n, l, a) = -`` (expected iterations to go after ``a``, see
-    :meth:`OptimalSolution.costs`), so the greedy action is optimal; rows of ``F`` that are no composition of N
-    (never met at N followers) and terminal states hold 0.
+    The task is ``solution.task`` with ``D = N``, so ``F_v = floor(N n_v / N + 1/2) = n_v``: the table's rows are
+    the compositions of N in rank order, the order of ``solution.space`` (:func:`robotherd.tabular.table_index`;
+    no level vector sums to anything but N), and the last row group, for levels outside them, holds 0.
+    ``Q(n, l, a) = -`` (expected iterations to go after ``a``, see :meth:`OptimalSolution.costs`), so the greedy
+    action is optimal; terminal states hold 0.
 
     Raises:
-        ValueError: the table, ``(N+1)^M * M * A`` float64, would exceed :data:`MAX_POLICY_BYTES`.
+        ValueError: the table, ``(S+1) * M * A`` float64, would exceed :data:`MAX_POLICY_BYTES`.
     """
     task = solution.task
     _check_table_size(task)
-    n, m, a = task.n_agents, task.n_vertices, task.graph.n_actions
-    table_task = HerdingTask(task.graph, task.beta, n, task.initial, task.target, n, task.mu, task.exact)
-    q = np.zeros(((n + 1) ** m, m, a))
-    rows = solution.space.counts @ ((n + 1) ** np.arange(m - 1, -1, -1))
-    q[rows] = -solution.costs()
-    return q.reshape((n + 1,) * m + (m, a)), table_task
+    table_task = HerdingTask(task.graph, task.beta, task.n_agents, task.initial, task.target, task.n_agents,
+                             task.mu, task.exact)
+    q = np.zeros(table_shape(table_task))
+    q[:-1] = -solution.costs()
+    return q, table_task
 
 
 def _check_table_size(task: HerdingTask) -> None:
     n, m, a = task.n_agents, task.n_vertices, task.graph.n_actions
-    n_bytes = (n + 1) ** m * m * a * 8
+    n_bytes = (math.comb(n + m - 1, m - 1) + 1) * m * a * 8
     if n_bytes > MAX_POLICY_BYTES:
         raise ValueError(
-            f"a dense policy table for N={n} on {m} vertices is (N+1)^{m} x {m} x {a} float64, "
+            f"a policy table for N={n} on {m} vertices is (C(N+M-1, M-1) + 1) x {m} x {a} float64, "
             f"{n_bytes / 1e6:.0f} MB, over the {MAX_POLICY_BYTES / 1e6:.0f} MB limit: lower N or leave out --out")
 
 

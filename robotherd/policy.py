@@ -2,9 +2,10 @@
 
 A policy file ``NAME.npz`` (numpy's zip format, compressed, read with ``allow_pickle=False``) holds
 
-* ``q``: float64, shape ``(D+1,)*M + (M, A)`` over ``(F_0, ..., F_{M-1}, leader, action)`` (see
-  :mod:`robotherd.tabular`);
-* ``metadata``: one JSON string, with ``format`` ``"robotherd-policy"``, ``format_version`` 1, ``algorithm``
+* ``q``: float64, shape ``(rows, M, A)`` over ``(distribution, leader, action)``, the rows of
+  :func:`robotherd.tabular.table_index` for the task and the training dynamics (``training["model"]``, ``dtmc`` when
+  absent) plus one for the levels outside it (see :mod:`robotherd.tabular`);
+* ``metadata``: one JSON string, with ``format`` ``"robotherd-policy"``, ``format_version`` 2, ``algorithm``
   (``sarsa``, ``qlearning`` or ``value-iteration``), ``task`` (:meth:`HerdingTask.to_dict`: graph, beta, N, D, mu or
   exact, initial, target), ``training`` (alpha, gamma, epsilon schedule, episodes, max_iterations, steps, seed, ...
   for the TD algorithms; free for value iteration), ``q_shape``, ``q_sha256`` (sha256 of the table's C-order
@@ -13,6 +14,10 @@ A policy file ``NAME.npz`` (numpy's zip format, compressed, read with ``allow_pi
 
 :func:`load_policy` checks all of it and raises one ``ValueError`` naming the problem. :func:`save_policy` writes
 through a temporary file and ``os.replace``, so a reader never sees half a file.
+
+Files of format version 1 hold the dense table of shape ``(D+1,)*M + (M, A)`` over ``(F_0, ..., F_{M-1}, leader,
+action)``; they keep loading: after their checks the table is converted in memory to the rows of version 2 (the rows
+a dense table has beyond them are states the training dynamics never reach, so they hold 0).
 
 Names: ``load_policy("sarsa")`` reads the shipped ``robotherd/policies/sarsa.npz`` (package data); anything containing a path
 separator or ending in ``.npz``, or an existing file, is read as a path.
@@ -32,7 +37,8 @@ import numpy as np
 import robotherd
 from robotherd.files import NPZ_READ_ERRORS, atomic_savez, package_data
 from robotherd.graph import from_adjacency, grid
-from robotherd.tabular import action_options, epsilon_greedy, greedy_action, state_row, table_shape
+from robotherd.tabular import (DYNAMICS, action_options, epsilon_greedy, greedy_action, state_row, table_index,
+                               table_shape)
 from robotherd.task import HerdingTask, levels
 
 __all__ = ["POLICY_ALGORITHMS", "POLICY_DIR", "Policy", "load_policy", "policy_names", "resolve_policy",
@@ -42,7 +48,8 @@ POLICY_ALGORITHMS = ("sarsa", "qlearning", "value-iteration")
 POLICY_DIR = package_data("policies")
 """Folder of the shipped policies (package data)."""
 FORMAT = "robotherd-policy"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""Written by :func:`save_policy`; version 1 (dense tables) is read and converted."""
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _TD_TRAINING_KEYS = ("alpha", "gamma", "epsilon", "epsilon_decay", "episodes", "max_iterations", "steps", "seed")
 
@@ -72,23 +79,27 @@ class Policy:
     """A loaded (or freshly trained) Q table with its task.
 
     Attributes:
-        q: the table, shape ``(D+1,)*M + (M, A)``.
+        q: the table, shape ``(rows, M, A)`` (:func:`robotherd.tabular.table_shape`).
         task: the :class:`HerdingTask` it was made for.
         metadata: the file's metadata dict (empty for an unsaved policy's optional fields).
         path: the file it came from, if any.
+        index: the :class:`robotherd.compositions.LevelIndex` of its rows (the training dynamics
+            ``metadata["training"]["model"]``, default ``dtmc``).
         mask_noops: whether Stay in a cell without followers is left out of the choices (as the policy was trained:
             ``training.mask_noops`` of the metadata, False for the paper's policies; the argument overrides it).
     """
 
     def __init__(self, q: np.ndarray, task: HerdingTask, metadata: dict | None = None, path: Path | None = None,
                  mask_noops: bool | None = None):
-        expected = table_shape(task)
+        self.metadata = dict(metadata or {})
+        model = _model(self.metadata.get("training"))
+        expected = table_shape(task, model)
         if q.shape != expected:
             raise ValueError(f"Q table has shape {q.shape}; the task (M={task.n_vertices}, D={task.D}, "
-                             f"A={task.graph.n_actions}) needs {expected}")
+                             f"N={task.n_agents}, A={task.graph.n_actions}, {model}) needs {expected}")
         self.q = q
         self.task = task
-        self.metadata = dict(metadata or {})
+        self.index = table_index(task, model)
         self.path = path
         self._flat = q.reshape(-1, q.shape[-1])
         self._options, self._n_options = action_options(task.graph)
@@ -115,7 +126,9 @@ class Policy:
             raise ValueError(f"counts {counts.tolist()} must be {m} whole numbers >= 0 with a positive sum")
         leader = self.task.check_leader(leader)
         counts = counts.astype(np.int64)
-        return int(state_row(levels(counts, int(counts.sum()), self.task.D), leader, self.task.D))
+        index = self.index
+        return int(state_row(levels(counts, int(counts.sum()), index.D), leader, index.D, *index.kernel,
+                             index.size))
 
     def values(self, counts, leader: int) -> np.ndarray:
         """The A action values at ``counts`` (any total, discretized with the policy's D) and ``leader``."""
@@ -162,7 +175,8 @@ def save_policy(path: str | Path, q: np.ndarray, task: HerdingTask, algorithm: s
 
     Args:
         path: the file to write (``.npz`` recommended).
-        q: the table, shape ``(D+1,)*M + (M, A)`` (a flat ``(n_states, A)`` table is reshaped).
+        q: the table, shape ``(rows, M, A)`` for the task and ``training["model"]`` (a flat ``(rows * M, A)``
+            table is reshaped).
         task: the task it was made for.
         algorithm: ``sarsa``, ``qlearning`` or ``value-iteration``.
         training: settings and figures of its making (for sarsa/qlearning at least alpha, gamma, epsilon,
@@ -176,7 +190,8 @@ def save_policy(path: str | Path, q: np.ndarray, task: HerdingTask, algorithm: s
     """
     if algorithm not in POLICY_ALGORITHMS:
         raise ValueError(f"algorithm is {algorithm!r}; known: {', '.join(POLICY_ALGORITHMS)}")
-    shape = table_shape(task)
+    training = dict(training or {})
+    shape = table_shape(task, _model(training))
     q = np.asarray(q, dtype=np.float64)
     if q.shape != shape:
         if q.size != int(np.prod(shape)):
@@ -184,7 +199,6 @@ def save_policy(path: str | Path, q: np.ndarray, task: HerdingTask, algorithm: s
         q = q.reshape(shape)
     if not np.all(np.isfinite(q)):
         raise ValueError("Q table has non-finite values")
-    training = dict(training or {})
     if algorithm != "value-iteration":
         missing = [k for k in _TD_TRAINING_KEYS if k not in training]
         if missing:
@@ -258,9 +272,9 @@ def load_policy(name_or_path: str | Path) -> Policy:
         raise ValueError(f"{where} has metadata that is not JSON ({error})") from None
     if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
         raise ValueError(f"{where} is not a robotherd policy (metadata format is not {FORMAT!r})")
-    if metadata.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{where} has format_version {metadata.get('format_version')!r}; this robotherd reads "
-                         f"{FORMAT_VERSION}")
+    version = metadata.get("format_version")
+    if version not in (1, FORMAT_VERSION):
+        raise ValueError(f"{where} has format_version {version!r}; this robotherd reads 1 and {FORMAT_VERSION}")
     algorithm = metadata.get("algorithm")
     if algorithm not in POLICY_ALGORITHMS:
         raise ValueError(f"{where} has unknown algorithm {algorithm!r}; known: {', '.join(POLICY_ALGORITHMS)}")
@@ -268,12 +282,17 @@ def load_policy(name_or_path: str | Path) -> Policy:
         task = task_from_dict(metadata["task"])
     except (KeyError, TypeError, ValueError) as error:
         raise ValueError(f"{where} has a task that does not rebuild ({type(error).__name__}: {error})") from None
-    expected = table_shape(task)
+    training = metadata.get("training")
+    if not isinstance(training, dict):
+        raise ValueError(f"{where} has no training record")
+    if training.get("model", "dtmc") not in DYNAMICS:
+        raise ValueError(f"{where} has training model {training.get('model')!r}; known: {', '.join(DYNAMICS)}")
+    expected = _dense_shape(task) if version == 1 else table_shape(task, _model(training))
     if q.dtype != np.float64:
         raise ValueError(f"{where} has a {q.dtype} table; policies are float64")
     if q.shape != expected:
         raise ValueError(f"{where} has a table of shape {q.shape}, but its graph (M={task.n_vertices}, "
-                         f"A={task.graph.n_actions}) and D={task.D} need {expected}")
+                         f"A={task.graph.n_actions}), D={task.D} and N={task.n_agents} need {expected}")
     if list(q.shape) != metadata.get("q_shape"):
         raise ValueError(f"{where} has a table of shape {q.shape}; its metadata says {metadata.get('q_shape')}")
     if not np.all(np.isfinite(q)):
@@ -282,11 +301,32 @@ def load_policy(name_or_path: str | Path) -> Policy:
     if digest != metadata.get("q_sha256"):
         raise ValueError(f"{where} fails its checksum: the table's sha256 is {digest[:12]}..., the metadata says "
                          f"{str(metadata.get('q_sha256'))[:12]}...")
-    training = metadata.get("training")
-    if not isinstance(training, dict):
-        raise ValueError(f"{where} has no training record")
     if algorithm != "value-iteration":
         missing = [k for k in _TD_TRAINING_KEYS if k not in training]
         if missing:
             raise ValueError(f"{where} lacks training settings {', '.join(missing)}")
+    if version == 1:
+        q = _from_dense(q, task, _model(training))
     return Policy(np.ascontiguousarray(q), task, metadata, path)
+
+
+def _model(training: Mapping | None) -> str:
+    """The dynamics a table was trained on (its rows depend on them): ``training["model"]``, else ``dtmc``."""
+    return (training or {}).get("model", "dtmc")
+
+
+def _dense_shape(task: HerdingTask) -> tuple[int, ...]:
+    """``(D+1,)*M + (M, A)``: the dense table of format version 1."""
+    m = task.n_vertices
+    return (task.D + 1,) * m + (m, task.graph.n_actions)
+
+
+def _from_dense(q: np.ndarray, task: HerdingTask, model: str) -> np.ndarray:
+    """A version-1 dense table as the rows of :func:`robotherd.tabular.table_index` (the last row group, for
+    levels outside the index, 0 as every unvisited state)."""
+    index = table_index(task, model)
+    m = task.n_vertices
+    codes = index.levels() @ (task.D + 1) ** np.arange(m - 1, -1, -1)
+    rows = np.zeros(table_shape(task, model))
+    rows[:-1] = q.reshape(-1, m, task.graph.n_actions)[codes]
+    return rows

@@ -2,10 +2,13 @@
 
 State and table
     The state is ``S_env = (F_0, ..., F_{M-1}, leader)`` with ``F_v = floor(D n_v / N + 1/2)`` in ``0..D``. The Q table
-    is dense over every such state and the A actions: shape ``(D+1,)*M + (M, A)`` in float64, so
-    ``(D+1)^M * M * A * 8`` bytes: 2.3 MB for the 2x2 grid at D=10, 31 MB at D=20 (21^4 x 4 x 5). Flattened in C
-    order, row ``state_index(F, leader, D, M) = (sum_v F_v (D+1)^(M-1-v)) * M + leader`` holds the A action values;
-    states that the counts cannot reach stay at 0. Tables over 2 GiB are refused.
+    has a row group per discretized distribution ``F`` the dynamics can reach (:class:`robotherd.compositions.LevelIndex`:
+    every composition of D by rank, then the level vectors with ``sum F != D`` that rounding reaches at the task's N,
+    or from any fractions for the mean-field model), plus one last group for every other ``F`` (never reached in
+    training, so it stays 0, as an unvisited state of a dense table would: a policy tested at another N reads it).
+    Shape ``(rows, M, A)`` in float64: ``(C(D+M-1, M-1) + E + 1) M A`` values instead of the dense
+    ``(D+1)^M M A``; 3x3 grid at D = N = 10: 43,759 row groups for 11^9 = 2.4e9. Flattened, row
+    ``state_row(F, leader, ...) = level_row(F) * M + leader`` holds the A action values. Tables over 2 GiB are refused.
 
 Actions: the leader's action set at its vertex v is the paper's ``A_v`` (eq. 4; :attr:`robotherd.graph.Graph.valid`): the moves
 along an out-edge of v and Stay. On the 2x2 grid a corner has Right or Left, Down or Up, and Stay; a move off the
@@ -64,6 +67,7 @@ Mean-field model (``TrainConfig(model="meanfield")``, paper eq. 6 and its conclu
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from collections.abc import Callable
@@ -74,6 +78,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from robotherd.compositions import LevelIndex, level_row
 from robotherd.files import NPZ_READ_ERRORS, atomic_savez
 from robotherd.sampling import uniform_int
 from robotherd.swarm import mean_field_step_inplace, repel
@@ -108,6 +113,7 @@ __all__ = [
     "save_checkpoint",
     "state_index",
     "state_row",
+    "table_index",
     "table_shape",
     "task_arrays",
     "train",
@@ -370,51 +376,65 @@ class TrainResult:
         return self.steps / self.seconds if self.seconds > 0 else 0.0
 
 
-def table_shape(task: HerdingTask) -> tuple[int, ...]:
-    """``(D+1,)*M + (M, A)``, the dense Q table's shape for ``task``."""
-    m = task.n_vertices
-    return (task.D + 1,) * m + (m, task.graph.n_actions)
+@functools.lru_cache(maxsize=32)
+def _level_index(D: int, m: int, n_agents: int | None) -> LevelIndex:
+    return LevelIndex.build(D, m, n_agents)
 
 
-def _check_table_size(task: HerdingTask) -> int:
-    shape = table_shape(task)
+def table_index(task: HerdingTask, model: str = "dtmc") -> LevelIndex:
+    """The row groups of a table for ``task`` trained on ``model``'s dynamics: the levels reachable at the task's
+    N (``"dtmc"``) or from any fractions (``"meanfield"``)."""
+    if model not in DYNAMICS:
+        raise ValueError(f"model is {model!r}; choose one of {', '.join(DYNAMICS)}")
+    return _level_index(int(task.D), task.n_vertices, None if model == "meanfield" else int(task.n_agents))
+
+
+def table_shape(task: HerdingTask, model: str = "dtmc") -> tuple[int, ...]:
+    """``(rows, M, A)``, the Q table's shape for ``task`` on ``model``'s dynamics (module docstring): the
+    :func:`table_index` rows plus the one for levels outside it."""
+    return (table_index(task, model).size + 1, task.n_vertices, task.graph.n_actions)
+
+
+def _check_table_size(task: HerdingTask, model: str = "dtmc") -> int:
+    shape = table_shape(task, model)
     n_bytes = int(np.prod(shape, dtype=object)) * 8
     if n_bytes > MAX_TABLE_BYTES:
         raise ValueError(
-            f"a dense Q table for M={task.n_vertices}, D={task.D} has shape {shape}, {n_bytes / 2**30:.1f} GiB; "
-            f"the limit is {MAX_TABLE_BYTES / 2**30:.0f} GiB: lower D"
+            f"a Q table for M={task.n_vertices}, D={task.D}, N={task.n_agents} ({model}) has shape {shape}, "
+            f"{n_bytes / 2**30:.1f} GiB; the limit is {MAX_TABLE_BYTES / 2**30:.0f} GiB: lower D"
         )
     return n_bytes
 
 
-def state_index(f, leader: int, D: int, m: int | None = None) -> int:
-    """Row of the flat ``(n_states, A)`` table for discretized fractions ``f`` (length M) and the leader vertex
-    (:func:`state_row`, checked)."""
+def state_index(f, leader: int, index: LevelIndex) -> int:
+    """Row of the flat ``(rows * M, A)`` table of ``index`` for the discretized fractions ``f`` (length M) and the
+    leader vertex (:func:`state_row`, checked)."""
     f = np.asarray(f, dtype=np.int64)
-    m = f.shape[0] if m is None else m
-    if f.shape != (m,) or np.any(f < 0) or np.any(f > D) or not 0 <= leader < m:
-        raise ValueError(f"state ({f.tolist()}, leader {leader}) is outside 0..{D} per vertex, leader 0..{m - 1}")
-    return int(state_row(f, int(leader), int(D)))
+    m = index.parts
+    if f.shape != (m,) or np.any(f < 0) or np.any(f > index.D) or not 0 <= leader < m:
+        raise ValueError(f"state ({f.tolist()}, leader {leader}) is outside 0..{index.D} per vertex, leader "
+                         f"0..{m - 1}")
+    return int(state_row(f, int(leader), index.D, *index.kernel, index.size))
 
 
 # ---------------------------------------------------------------- compiled kernels
 
 
 @numba.njit(cache=True, inline="always")
-def state_row(levels, leader, D):
+def state_row(levels, leader, D, dense, table, starts, lookup, first_sum, unseen):
     """The row of the flat table for the discretized fractions ``levels`` (``F``, length M) and the leader:
-    ``(sum_v F_v (D+1)^(M-1-v)) * M + leader``, the C-order flattening of the ``(D+1,)*M + (M,)`` state axes.
-    Every row index in robotherd is computed here."""
-    index = 0
-    for v in range(levels.shape[0]):
-        index = index * (D + 1) + levels[v]
-    return index * levels.shape[0] + leader
+    ``level_row(F) * M + leader`` (:func:`robotherd.compositions.level_row` with the index's ``kernel``), and for levels outside the index the last row group, ``unseen`` (the
+    index's size). Every row index in robotherd is computed here."""
+    group = level_row(levels, D, dense, table, starts, lookup, first_sum)
+    if group < 0:
+        group = unseen
+    return group * levels.shape[0] + leader
 
 
 @numba.njit(cache=True)
-def count_rows(counts, n, D):
-    """``(S, M)`` rows of the flat table for each count vector of ``counts`` (``(S, M)``, each summing to N) and
-    each leader vertex: :func:`robotherd.task.level` then :func:`state_row`."""
+def count_rows(counts, n, D, dense, table, starts, lookup, first_sum, unseen):
+    """``(S, M)`` rows of the flat table (its index's ``kernel`` and size) for each count vector of ``counts``
+    (``(S, M)``, each summing to N) and each leader vertex: :func:`robotherd.task.level` then :func:`state_row`."""
     s, m = counts.shape
     rows = np.empty((s, m), dtype=np.int64)
     f = np.empty(m, dtype=np.int64)
@@ -422,7 +442,7 @@ def count_rows(counts, n, D):
         for v in range(m):
             f[v] = level(counts[i, v], n, D)
         for leader in range(m):
-            rows[i, leader] = state_row(f, leader, D)
+            rows[i, leader] = state_row(f, leader, D, dense, table, starts, lookup, first_sum, unseen)
     return rows
 
 
@@ -442,6 +462,8 @@ class TaskArrays(NamedTuple):
         level_table: ``(N+1,)`` int64, ``F`` of each count 0..N (:func:`robotherd.task.level`), empty above
             2^16 followers (then computed per step).
         sq_table: ``(M, N+1)``, ``(c/N - T_v)^2`` per vertex and count (empty with ``level_table``).
+        row_dense, row_table, row_starts, row_lookup, row_first_sum, unseen: the table's
+            :class:`robotherd.compositions.LevelIndex` (its ``kernel`` and size, for :func:`state_row`).
     """
 
     initial: np.ndarray
@@ -459,6 +481,12 @@ class TaskArrays(NamedTuple):
     n_options: np.ndarray
     level_table: np.ndarray
     sq_table: np.ndarray
+    row_dense: np.ndarray
+    row_table: np.ndarray
+    row_starts: np.ndarray
+    row_lookup: np.ndarray
+    row_first_sum: int
+    unseen: int
 
 
 @numba.njit(cache=True)
@@ -474,8 +502,10 @@ def _lookup_tables(m, n, D, target_fractions):
     return level_table, sq_table
 
 
-def task_arrays(task: HerdingTask, tables: bool = True) -> TaskArrays:
-    """``task`` as :class:`TaskArrays`; ``tables=False`` (or N > 2^16) leaves the per-count lookup tables empty."""
+def task_arrays(task: HerdingTask, tables: bool = True, index: LevelIndex | None = None) -> TaskArrays:
+    """``task`` as :class:`TaskArrays` for a table with rows ``index`` (default :func:`table_index` of the task);
+    ``tables=False`` (or N > 2^16) leaves the per-count lookup tables empty."""
+    index = table_index(task) if index is None else index
     m, n = task.n_vertices, task.n_agents
     target_fractions = task.target_fractions.astype(np.float64)
     if tables and n <= _INDEX_TABLE_N:
@@ -486,7 +516,7 @@ def task_arrays(task: HerdingTask, tables: bool = True) -> TaskArrays:
     return TaskArrays(task.initial_counts.astype(np.int64), int(n), bool(task.exact),
                       task.kernel_target_counts.astype(np.int64), target_fractions, float(task.mu), int(task.D),
                       task.graph.move, int(task.graph.stay), task.rates.kernel, task.rates.beta, options, n_options,
-                      level_table, sq_table)
+                      level_table, sq_table, *index.kernel, index.size)
 
 
 @numba.njit(cache=True, inline="always")
@@ -716,13 +746,15 @@ def _dtmc_episode(q, rule, task, alpha, epsilon, counts, levels, rng):
     D, stay, move, options, n_options = task.D, task.stay, task.move, task.options, task.n_options
     exact, target_counts, mu, repulsion = task.exact, task.target_counts, task.mu, task.repulsion
     n, level_table, sq_table, target_fractions = task.n, task.level_table, task.sq_table, task.target_fractions
+    dense, table, starts, lookup, first_sum, unseen = (task.row_dense, task.row_table, task.row_starts,
+                                                       task.row_lookup, task.row_first_sum, task.unseen)
     sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts = rule
     leader = uniform_int(m, rng)
     _start_counts(counts, task.initial, n, random_starts, rng)
     sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
     if counts_terminal(counts, sq, exact, target_counts, mu):
         return 0
-    s = state_row(levels, leader, D)
+    s = state_row(levels, leader, D, dense, table, starts, lookup, first_sum, unseen)
     a = choose_action(q, s, options, leader, n_choices(n_options, leader, mask_noops, counts[leader] == 0),
                       epsilon, rng)
     k = 0
@@ -735,7 +767,7 @@ def _dtmc_episode(q, rule, task, alpha, epsilon, counts, levels, rng):
         else:
             leader = move[leader, a]
         k += 1
-        s2 = state_row(levels, leader, D)
+        s2 = state_row(levels, leader, D, dense, table, starts, lookup, first_sum, unseen)
         a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -1.0 if time_reward else -sq, s2, done, options,
                      leader, n_choices(n_options, leader, mask_noops, counts[leader] == 0), epsilon, k, rng)
         s = s2
@@ -751,6 +783,8 @@ def _meanfield_episode(q, rule, task, alpha, epsilon, counts, fractions, levels,
     exact, target_counts, mu, n, target_fractions = task.exact, task.target_counts, task.mu, task.n, \
         task.target_fractions
     neighbours, beta = task.repulsion[0], task.beta
+    dense, table, starts, lookup, first_sum, unseen = (task.row_dense, task.row_table, task.row_starts,
+                                                       task.row_lookup, task.row_first_sum, task.unseen)
     sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts = rule
     leader = uniform_int(m, rng)
     _start_counts(counts, task.initial, n, random_starts, rng)
@@ -759,7 +793,7 @@ def _meanfield_episode(q, rule, task, alpha, epsilon, counts, fractions, levels,
     sq = observe_fractions(fractions, D, target_fractions, levels)
     if _fractions_terminal(fractions, n, sq, exact, target_counts, mu):
         return 0
-    s = state_row(levels, leader, D)
+    s = state_row(levels, leader, D, dense, table, starts, lookup, first_sum, unseen)
     a = choose_action(q, s, options, leader, n_choices(n_options, leader, mask_noops, fractions[leader] == 0.0),
                       epsilon, rng)
     k = 0
@@ -772,7 +806,7 @@ def _meanfield_episode(q, rule, task, alpha, epsilon, counts, fractions, levels,
         else:
             leader = move[leader, a]
         k += 1
-        s2 = state_row(levels, leader, D)
+        s2 = state_row(levels, leader, D, dense, table, starts, lookup, first_sum, unseen)
         a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -1.0 if time_reward else -sq, s2, done, options,
                      leader, n_choices(n_options, leader, mask_noops, fractions[leader] == 0.0), epsilon, k, rng)
         s = s2
@@ -806,8 +840,8 @@ def _train_chunk(q, rule, task, meanfield, alphas, epsilons, first, last, step_b
 def new_state(task: HerdingTask, config: TrainConfig) -> TrainState:
     """The state before the first episode: a table of :meth:`TrainConfig.initial_value` and a fresh generator
     seeded with ``config.seed``."""
-    _check_table_size(task)
-    shape = table_shape(task)
+    _check_table_size(task, config.model)
+    shape = table_shape(task, config.model)
     q = np.full((int(np.prod(shape[:-1])), shape[-1]), config.initial_value())
     rng = np.random.default_rng(config.seed)
     return TrainState(q, 0, 0, 0.0, np.full(config.episodes, -1, dtype=np.int64), rng.bit_generator.state)
@@ -841,7 +875,7 @@ def train(
     """
     if state is None:
         state = new_state(task, config)
-    shape = table_shape(task)
+    shape = table_shape(task, config.model)
     n_rows = int(np.prod(shape[:-1]))
     if state.q.shape != (n_rows, shape[-1]) or state.lengths.shape != (config.episodes,) \
             or not 0 <= state.episode <= config.episodes:
@@ -855,7 +889,7 @@ def train(
     epsilons = config.epsilons()
     if task.graph.n_actions > 62:
         raise ValueError(f"the graph has {task.graph.n_actions} actions; the trainer handles at most 62")
-    arrays = task_arrays(task, tables=config.model == "dtmc")
+    arrays = task_arrays(task, tables=config.model == "dtmc", index=table_index(task, config.model))
     rule = LearningRule.of(config)
     alphas = config.alphas()
     meanfield = config.model == "meanfield"

@@ -39,7 +39,7 @@ def test_off_sum_levels_are_exactly_what_rounding_reaches(n, parts, D):
     np.testing.assert_array_equal(reachable_off_sum(D, parts, n), codes)
     index = LevelIndex.build(D, parts, n)
     assert index.size == count(D, parts) + len(codes)
-    rows = [level_row(f, D, index.table, index.off_sum) for f in levels[:: max(1, len(levels) // 3000)]]
+    rows = [level_row(f, D, *index.kernel) for f in levels[:: max(1, len(levels) // 3000)]]
     assert min(rows) >= 0 and max(rows) < index.size
 
 
@@ -55,7 +55,7 @@ def test_mean_field_levels_cover_every_sampled_distribution():
     fractions = np.vstack([rng.dirichlet(np.ones(parts), 20_000), rng.dirichlet(np.full(parts, 0.2), 20_000),
                            np.array([[0.05, 0.05, 0.05, 0.85], [0.25] * 4, [1.0, 0.0, 0.0, 0.0]])])
     levels = np.floor(D * fractions + 0.5).astype(np.int64)
-    assert all(level_row(f, D, index.table, index.off_sum) >= 0 for f in levels)
+    assert all(level_row(f, D, *index.kernel) >= 0 for f in levels)
     assert set(levels.sum(axis=1)) <= set(range(D - 1, D + 3))  # D - M/2 < sum F <= D + M/2
     assert index.row([1, 1, 1, 9]) >= index.n_compositions  # 0.05 -> 1 three times and 0.85 -> 9: sum 12
     assert index.row([3, 3, 3, 3]) >= index.n_compositions  # S = 1/4 each: D S_v = 2.5 rounds up four times
@@ -70,3 +70,12 @@ def test_every_row_has_its_level_vector():
     levels = index.levels()
     assert len(levels) == index.size
     assert [index.row(f) for f in levels] == list(range(index.size))
+
+
+def test_dense_map_and_rank_path_agree():
+    index = LevelIndex.build(10, 4, 100)
+    assert index.dense.size == 11 ** 4
+    no_map = (np.zeros(0, dtype=np.int64), *index.kernel[1:])
+    for f in itertools.product(range(11), repeat=4):
+        f = np.array(f, dtype=np.int64)
+        assert level_row(f, 10, *index.kernel) == level_row(f, 10, *no_map)

@@ -9,7 +9,7 @@ import pytest
 
 from robotherd.evaluate import evaluate
 from robotherd.policy import Policy, load_policy
-from robotherd.tabular import TrainConfig, train
+from robotherd.tabular import TrainConfig, table_shape, train
 from robotherd.task import HerdingTask
 
 
@@ -45,7 +45,7 @@ def test_moves_off_the_grid_are_never_chosen():
     # Every move off the grid has the strict maximum: greedy over all five actions would stand still for ever.
     # Among the available actions every row is a tie, so the leader walks and stays at random and gets there.
     task = HerdingTask(n_agents=100, D=10, mu=0.0025)
-    q = np.zeros((11,) * 4 + (4, 5))
+    q = np.zeros(table_shape(task))
     q[..., ~task.graph.valid] = 1.0
     for epsilon in (0.0, 0.5):
         result = evaluate(Policy(q, task), runs=200, seed=0, epsilon=epsilon)

@@ -7,7 +7,7 @@ from robotherd.evaluate import evaluate
 from robotherd.graph import grid
 from robotherd.policy import Policy
 from robotherd.swarm import mean_field_step, mean_field_step_inplace
-from robotherd.tabular import TrainConfig, observe_fractions, state_row, train
+from robotherd.tabular import TrainConfig, observe_fractions, state_row, table_index, train
 from robotherd.task import HerdingTask
 
 
@@ -34,7 +34,9 @@ def test_discretization_rounds_a_float_half_up():
     levels = np.empty(4, dtype=np.int64)
     observe_fractions(np.array([0.35, 0.25, 0.25, 0.15]), 10, target, levels)
     assert levels.tolist() == [4, 3, 3, 2]
-    assert state_row(levels, 0, 10) == (((4 * 11 + 3) * 11 + 3) * 11 + 2) * 4
+    index = table_index(HerdingTask(n_agents=10, D=10), "meanfield")
+    assert state_row(levels, 0, 10, *index.kernel, index.size) == index.row([4, 3, 3, 2]) * 4
+    assert index.row([4, 3, 3, 2]) >= 286  # the sum 12 only the mean field (or another N) reaches
 
 
 def test_short_training_is_deterministic_and_evaluates_on_the_dtmc():
@@ -45,7 +47,7 @@ def test_short_training_is_deterministic_and_evaluates_on_the_dtmc():
     assert not np.array_equal(a.q, train(task, TrainConfig(algo="qlearning", episodes=2000, seed=4,
                                                            model="meanfield")).q)
     assert not np.array_equal(a.q, train(task, TrainConfig(algo="qlearning", episodes=2000, seed=3)).q)
-    ev = evaluate(Policy(a.q, task), HerdingTask(n_agents=1000, D=10), runs=200, seed=0)
+    ev = evaluate(Policy(a.q, task, {"training": config.to_dict()}), HerdingTask(n_agents=1000, D=10), runs=200, seed=0)
     assert ev.runs == 200 and ev.success_rate > 0.5
 
 

@@ -92,7 +92,7 @@ def test_table_for_another_d(saved, tmp_path):
     other = HerdingTask(n_agents=10, D=5, exact=True)
     q = np.zeros(table_shape(other))
     _rewrite(path, q, q_sha256=table_sha256(q), q_shape=list(q.shape))
-    with pytest.raises(ValueError, match="D=4 need"):
+    with pytest.raises(ValueError, match="D=4 and N=10 need"):
         load_policy(path)
 
 
@@ -148,7 +148,7 @@ def test_act_chooses_among_the_available_actions(task):
     f = (2 * task.D * np.array([4, 1, 1, 4]) + 10) // 20
     # Leader at 2 (bottom left): Left and Down are off the grid, so their larger values do not count;
     # Right (1) and Up (2) tie among the available Right, Up, Stay.
-    q[tuple(f) + (2,)] = [3, 1, 1, 3, 0]
+    q[Policy(q, task).index.row(f), 2] = [3, 1, 1, 3, 0]
     policy = Policy(q, task)
     assert policy.act([4, 1, 1, 4], 2) == (1, False)
     # Any N: 40 robots with the same fractions see the same state.

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from robotherd.graph import grid
+from robotherd.compositions import all_compositions
 from robotherd.tabular import (TrainConfig, action_options, epsilon_greedy, greedy_action, new_state, state_index,
-                               table_shape, train)
+                               table_index, table_shape, train)
 from robotherd.task import HerdingTask
 
 
@@ -18,7 +19,9 @@ def _tiny_task():
 def test_one_update_differs_as_the_two_rules_say(reward):
     task = _tiny_task()
     shape = table_shape(task)
-    assert shape == (3, 3, 2, 5)
+    index = table_index(task)
+    assert shape == (4, 2, 5) and index.size == 3  # (2,0) (1,1) (0,2), then the group for other levels
+    full = index.row([2, 0])
     # On the 1x2 grid vertex 0 has Right (1) and Stay (4), vertex 1 has Left (0) and Stay: the rest are moves
     # off the grid, given the largest value (50) here to show they are neither chosen nor maxed over.
     move_of = {0: 1, 1: 0}
@@ -30,11 +33,10 @@ def test_one_update_differs_as_the_two_rules_say(reward):
         q = state.q.reshape(shape)
         # With all counts at vertex 0, make the move greedy at either leader vertex; give the other states rows
         # with a distinct max.
-        for f in np.ndindex(3, 3):
-            q[f[0], f[1], :, :] = [-3.0, 7.0, -4.0, -4.0, -4.0]
-        q[2, 0, :, :] = 50.0
+        q[...] = [-3.0, 7.0, -4.0, -4.0, -4.0]
+        q[full] = 50.0
         for leader, a in move_of.items():
-            q[2, 0, leader, [a, 4]] = [1.0 + leader, -20.0]
+            q[full, leader, [a, 4]] = [1.0 + leader, -20.0]
         results[algo] = (q.copy(), train(task, config, state=state))
     # The move changes no count: S' = ((2, 0), the other vertex), R = -(0.5^2 + 0.5^2) = -0.5 (the paper's) or
     # -1 (time); greedy A' = the move there, which is also the max over the available actions there.
@@ -42,15 +44,15 @@ def test_one_update_differs_as_the_two_rules_say(reward):
     for algo, (before, result) in results.items():
         changed = np.argwhere(result.q != before)
         assert len(changed) == 1
-        f0, f1, leader, action = changed[0]
-        assert (f0, f1, action) == (2, 0, move_of[leader])
-        old = before[2, 0, leader, action]
-        nxt = before[2, 0, 1 - leader, :]
+        row, leader, action = changed[0]
+        assert (row, action) == (full, move_of[leader])
+        old = before[full, leader, action]
+        nxt = before[full, 1 - leader, :]
         available = nxt[[move_of[1 - leader], 4]]
         target = r + 0.9 * (nxt[move_of[1 - leader]] if algo == "sarsa" else available.max())
-        assert result.q[2, 0, leader, action] == pytest.approx(old + 0.5 * (target - old))
+        assert result.q[full, leader, action] == pytest.approx(old + 0.5 * (target - old))
         assert target == pytest.approx(r + 0.9 * (2.0 - leader))  # not 50: moves off the grid do not count
-        assert result.q[2, 0, leader, action] == pytest.approx(old + 0.5 * (r + 0.9 * (2.0 - leader) - old))
+        assert result.q[full, leader, action] == pytest.approx(old + 0.5 * (r + 0.9 * (2.0 - leader) - old))
     assert results["sarsa"][1].steps == results["qlearning"][1].steps == 1
 
 
@@ -82,13 +84,28 @@ def _one_random_step(seed):
     return out["sarsa"][2][idx], out["qlearning"][2][idx]
 
 
-def test_state_index_is_the_c_order_flattening():
-    table = np.zeros((11, 11, 11, 11, 4, 5))
-    table[3, 1, 4, 2, 3, :] = 1
-    flat = table.reshape(-1, 5)
-    assert np.flatnonzero(flat[:, 0]).tolist() == [state_index([3, 1, 4, 2], 3, 10)]
+def test_rows_are_the_compositions_of_d_then_the_levels_rounding_reaches():
+    index = table_index(HerdingTask(n_agents=10, D=10))
+    assert index.size == 286 and len(index.off_sum) == 0  # D = N: F = n, every sum is 10
+    for k, f in enumerate(all_compositions(10, 4)):
+        assert state_index(f, 3, index) == 4 * k + 3
     with pytest.raises(ValueError):
-        state_index([11, 0, 0, 0], 0, 10)
+        state_index([11, 0, 0, 0], 0, index)
+    n100 = table_index(HerdingTask(n_agents=100, D=10))
+    assert n100.size == 286 + 745  # and 745 level vectors summing to 9, 11 or 12
+    off = state_index([1, 1, 1, 9], 0, n100)  # 5, 5, 5 and 85 robots round to a sum of 12
+    assert off == 4 * (286 + n100.row([1, 1, 1, 9]) - 286)
+    assert state_index([0, 0, 0, 12 - 2], 1, n100) < 4 * 286
+    # Levels outside the index share the last row group (a policy tested at another N can meet them).
+    assert state_index([4, 4, 4, 4], 2, n100) == 4 * n100.size + 2
+
+
+def test_a_three_by_three_table_at_d_10_fits():
+    task = HerdingTask(grid(3, 3), 0.1, 10, (0.4, 0, 0.1, 0, 0, 0, 0.1, 0, 0.4), (0.1,) * 4 + (0.2,) + (0.1,) * 4,
+                       D=10, exact=True)
+    assert table_shape(task) == (43_759, 9, 5)
+    result = train(task, TrainConfig(episodes=20, max_iterations=200, seed=0))
+    assert result.q.shape == (43_759, 9, 5) and np.any(result.q != 0) and np.all(result.q[-1] == 0)
 
 
 def test_same_seed_same_table_any_chunking():
@@ -212,7 +229,8 @@ def test_qlearning_chooses_from_the_updated_row_after_a_step_that_returns_to_its
     config = TrainConfig(algo="qlearning", alpha=1.0, gamma=0.5, epsilon=0.0, episodes=1, max_iterations=3, seed=0)
     state = new_state(task, config)
     q = state.q.reshape(table_shape(task))
-    q[0, 2, 0, [1, 4]] = [9.0, 10.0]  # leader at the empty vertex 0: Right 9, Stay 10
-    q[0, 2, 1, [0, 4]] = [100.0, -50.0]  # leader with the robots: Left
+    both = table_index(task).row([0, 2])
+    q[both, 0, [1, 4]] = [9.0, 10.0]  # leader at the empty vertex 0: Right 9, Stay 10
+    q[both, 1, [0, 4]] = [100.0, -50.0]  # leader with the robots: Left
     result = train(task, config, state=state).q.reshape(q.shape)
-    assert result[0, 2, 0, 1] in (49.5, 1.75)
+    assert result[both, 0, 1] in (49.5, 1.75)
