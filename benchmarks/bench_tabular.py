@@ -2,6 +2,10 @@
 
 Run: ``.venv/bin/python benchmarks/bench_tabular.py`` (one core; about a minute).
 
+``--grids``: the compiled rate on the 2x2 grid (N=10, D=10, the 10-robot task), the 3x3 grid (N=10, D=10 and
+N=12, D=6) and the 4x4 grid (N=6, D=6), paper reward, mu targets, with each table's rows (the distributions rounding
+reaches, :func:`robotherd.tabular.table_index`); the three seeds' median.
+
 ``--meanfield``: training on the mean-field model against training on the DTMC (paper settings, beta=0.1,
 mu=0.0025, D=10 and 20, both algorithms, seeds 0-4), each policy evaluated on the DTMC at N=10, 100, 1000
 (1000 greedy runs, at most 1000 iterations); prints the medians over seeds as a markdown table (about a minute).
@@ -19,7 +23,8 @@ import numpy as np
 import robotherd
 from robotherd.evaluate import evaluate
 from robotherd.policy import Policy
-from robotherd.tabular import TrainConfig, train
+from robotherd.graph import grid
+from robotherd.tabular import TrainConfig, table_shape, train
 from robotherd.task import HerdingTask
 
 
@@ -102,11 +107,35 @@ def meanfield_comparison(seeds=range(5), sizes=(10, 100, 1000)) -> None:
               f"{100 * success:.1f}% |")
 
 
+GRID_TASKS = {
+    "2x2 N=10 D=10": HerdingTask(n_agents=10, D=10, mu=0.0025),
+    "3x3 N=10 D=10": HerdingTask(grid(3, 3), 0.1, 10, (0.4, 0, 0.1, 0, 0, 0, 0.1, 0, 0.4),
+                                 (0.1,) * 4 + (0.2,) + (0.1,) * 4, D=10, mu=0.005),
+    "3x3 N=12 D=6": HerdingTask(grid(3, 3), 0.1, 12, (1 / 3, 0, 0) * 3, (1 / 6, 1 / 12, 1 / 12) * 3, D=6, mu=0.005),
+    "4x4 N=6 D=6": HerdingTask(grid(4, 4), 0.1, 6, (0.5,) + (0,) * 14 + (0.5,), (0,) * 5 + (0.25, 0.25) + (0,) * 2
+                               + (0.25, 0.25) + (0,) * 5, D=6, mu=0.005),
+}
+
+
+def grid_rates(episodes: int = 20_000) -> None:
+    for name, task in GRID_TASKS.items():
+        config = dict(algo="qlearning", max_iterations=1000, gamma=0.99)
+        train(task, TrainConfig(episodes=10, **config))  # load the cached compiled code
+        rates = sorted(train(task, TrainConfig(episodes=episodes, seed=s, **config)).steps_per_second
+                       for s in range(3))
+        print(f"{name}: {table_shape(task)[0]:>7} row groups, {rates[1] / 1e6:5.2f} M TD steps/s", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--meanfield", action="store_true", help="the mean-field versus DTMC training comparison")
-    if parser.parse_args().meanfield:
+    parser.add_argument("--grids", action="store_true", help="the rate on the 2x2, 3x3 and 4x4 grids")
+    args = parser.parse_args()
+    if args.meanfield:
         meanfield_comparison()
+        return
+    if args.grids:
+        grid_rates()
         return
     rates = {}
     for n in (100, 10**6):

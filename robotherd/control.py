@@ -36,7 +36,9 @@ still on its way (its centre more than ``2 e`` from its goal, ``e`` the settle r
        u_i <- Rot(-phi_i) u_i,   phi_i = phi_max * clip((rho - s_i) / (rho - r), 0, 1)
                                               * clip((|g_i - c_i| - e) / e, 0, 1)
 
-with ``s_i`` the distance from ``p_i`` to the nearest projected point ahead of it, ``r`` the barrier's safety
+(counter-clockwise, ``-phi_i``, for a robot with a wall on its right: its right-hand side meets the barrier's
+boundary within ``wall_clearance``, so it passes a robot parked ahead along a wall on the open side), with
+``s_i`` the distance from ``p_i`` to the nearest projected point ahead of it, ``r`` the barrier's safety
 radius and ``rho`` the distance where the turn starts. The rule is deterministic, identical for all robots, and
 vanishes when nobody is ahead or within ``e`` of the goal. The last factor matters: a turned field around a goal
 with a neighbour parked nearby makes a unicycle, whose point ``p = c + d e(theta)`` leads its centre, circle its
@@ -146,13 +148,17 @@ def saturate_wheels(wheels: np.ndarray, limit: float = WHEEL_SPEED_LIMIT) -> tup
 
 def right_hand_rule(u: np.ndarray, points: np.ndarray, goal_distance: np.ndarray,
                     max_angle: float = np.deg2rad(40.0), onset: float = 0.45, safety_radius: float = 0.17,
-                    settle_radius: float = 0.05) -> np.ndarray:
+                    settle_radius: float = 0.05, bounds: tuple[float, float, float, float] | None = None,
+                    wall_clearance: float = 0.3) -> np.ndarray:
     """Turn each blocked robot's nominal velocity clockwise by ``phi_i`` (see the module docstring).
 
     u: (n, 2) nominal velocities, m/s. points: (n, 2) projected points, m. goal_distance: (n,) distance from each
     centre to its goal, m. max_angle: phi_max, rad (< pi/2). onset: rho, m, the distance of the nearest point
     ahead where the turn starts; full turn at ``safety_radius`` r, m. settle_radius: e, m: no turn within e of the
-    goal, the full turn beyond 2 e. Returns the turned velocities (n, 2), m/s; their lengths are unchanged.
+    goal, the full turn beyond 2 e. bounds: ``(x_lo, x_hi, y_lo, y_hi)`` the points must stay in, m; a robot whose
+    right-hand side reaches them within ``wall_clearance`` m (a wall on its right: turning into it would not get
+    it past a robot parked ahead along the wall) turns counter-clockwise instead. Returns the turned velocities
+    (n, 2), m/s; their lengths are unchanged.
     """
     u = np.asarray(u, dtype=float)
     points = np.asarray(points, dtype=float)
@@ -164,5 +170,21 @@ def right_hand_rule(u: np.ndarray, points: np.ndarray, goal_distance: np.ndarray
     nearest = np.where(ahead, gaps, np.inf).min(axis=1)
     on_the_way = np.clip((np.asarray(goal_distance, dtype=float) - settle_radius) / settle_radius, 0.0, 1.0)
     phi = max_angle * np.clip((onset - nearest) / (onset - safety_radius), 0.0, 1.0) * on_the_way
+    if bounds is not None:
+        phi = np.where(_wall_distance(points, np.stack([u[:, 1], -u[:, 0]], axis=1), bounds) < wall_clearance,
+                       -phi, phi)
     c, s = np.cos(phi), np.sin(phi)
     return np.stack([c * u[:, 0] + s * u[:, 1], -s * u[:, 0] + c * u[:, 1]], axis=1)
+
+
+def _wall_distance(points: np.ndarray, directions: np.ndarray, bounds) -> np.ndarray:
+    """Distance (n,) from each point along its direction (any length; zero: inf) to the box ``bounds``' edge."""
+    x_lo, x_hi, y_lo, y_hi = bounds
+    norm = np.linalg.norm(directions, axis=1)
+    unit = directions / np.maximum(norm, 1e-12)[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(unit[:, 0] > 0, (x_hi - points[:, 0]) / unit[:, 0],
+                      np.where(unit[:, 0] < 0, (x_lo - points[:, 0]) / unit[:, 0], np.inf))
+        ty = np.where(unit[:, 1] > 0, (y_hi - points[:, 1]) / unit[:, 1],
+                      np.where(unit[:, 1] < 0, (y_lo - points[:, 1]) / unit[:, 1], np.inf))
+    return np.where(norm > 0, np.minimum(tx, ty), np.inf)

@@ -84,7 +84,8 @@ def experiment_arguments(parser: argparse.ArgumentParser) -> None:
                         help="arena width x height in metres, centred on the origin (default 3.2x2.0, the "
                              "Robotarium's)")
     parser.add_argument("--mu", type=cli.positive_float, default=None,
-                        help="stop when the MSE to the target is below MU instead of at the exact target counts")
+                        help="stop when the MSE to the target is below MU (default: the policy's stop rule, e.g. its "
+                             "exact target counts)")
 
 
 def build_parser() -> cli.ArgumentParser:

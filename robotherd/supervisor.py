@@ -15,8 +15,8 @@ One iteration ``k`` (design.md, "One herding iteration on the testbed"):
 
 After every iteration the counts from the poses are compared with the cells the supervisor assigned; a robot that
 did not arrive, or a cell count that differs, is recorded in that iteration's record and in the summary, never
-recounted silently. The run stops at the target (exact counts ``N T``, or ``MSE < mu`` when ``mu`` is given) or
-after ``max_iterations``.
+recounted silently. The run stops at the target (the policy's stop rule: exact counts ``N T`` or ``MSE < mu``;
+or ``MSE < mu`` when ``SupervisorConfig.mu`` is given) or after ``max_iterations``.
 
 All randomness (initial placement and headings, the leader's start vertex, epsilon-greedy draws and repulsion) comes
 from the supervisor's one generator, seeded by ``SupervisorConfig.seed``, in a fixed order; a frame callback (the
@@ -52,7 +52,7 @@ class SupervisorConfig:
     seed: int = 0
     """Seed of the supervisor's generator (placement, leader start, epsilon draws, repulsion)."""
     mu: float | None = None
-    """None: stop at the exact target counts; else stop when MSE < mu."""
+    """None: the policy's stop rule (its exact target counts, or MSE below its mu); else stop when MSE < mu."""
     drive_timeout: float = 60.0
     """Simulated seconds a drive to the goal slots may take before its robots are reported as not arrived."""
     leader_move_time: float = 1.0
@@ -163,7 +163,8 @@ class Supervisor:
         base = policy.task
         # The task of the robots: N robots, the policy's target, D and graph; beta and the stop rule are ours.
         self.task = HerdingTask(base.graph, config.beta, n, tuple(counts / n), tuple(base.target_fractions),
-                                base.D, config.mu if config.mu is not None else base.mu, config.mu is None)
+                                base.D, config.mu if config.mu is not None else base.mu,
+                                base.exact if config.mu is None else False)
         self.policy, self.config, self.grid = policy, config, grid
         self.rng = np.random.default_rng(config.seed)
         self.slots = grid.slots(n)  # ValueError naming the capacity if a cell cannot hold the whole fleet

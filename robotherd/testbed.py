@@ -332,8 +332,12 @@ class Testbed:
         """Wheel speeds (n, 2) rad/s toward ``goals`` (n, 2) from ``poses`` (n, 3), and the saturated mask (n,)."""
         c = self.drive_config
         u = position_controller(poses[:, :2], goals, c.gain, c.speed_limit)
+        b = self.barrier.config
+        x_lo, x_hi, y_lo, y_hi = self.arena
+        m = b.boundary_margin
         u = right_hand_rule(u, projected_points(poses), np.linalg.norm(goals - poses[:, :2], axis=1),
-                            c.bias_angle, c.bias_onset, self.barrier.config.safety_radius, c.settle_radius)
+                            c.bias_angle, c.bias_onset, b.safety_radius, c.settle_radius,
+                            (x_lo + m, x_hi - m, y_lo + m, y_hi - m))
         wheels = self.barrier.filter(poses, u)
         return saturate_wheels(wheels, self.barrier.config.wheel_limit)
 

@@ -66,3 +66,14 @@ def test_right_hand_rule_is_off_near_the_goal():
     assert abs(angle[0]) == pytest.approx(abs(angle[1]) / 2, rel=1e-9)
 
 
+
+
+def test_right_hand_rule_turns_away_from_a_wall_on_the_right():
+    """Along the bottom wall, moving +x, the right-hand side is the wall: the robot passes on its left (up)."""
+    u = np.array([[0.1, 0.0], [0.1, 0.0]])
+    points = np.array([[0.0, -0.85], [0.2, -0.85]])  # robot 1 parked ahead, both at the wall
+    bounds = (-1.5, 1.5, -0.91, 0.91)
+    turned = right_hand_rule(u, points, np.array([1.0, 0.0]), bounds=bounds)
+    assert turned[0, 1] > 0  # away from the wall
+    open_floor = right_hand_rule(u, points + [0, 0.85], np.array([1.0, 0.0]), bounds=bounds)
+    assert open_floor[0, 1] < 0  # in the open: the right-hand rule

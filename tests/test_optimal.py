@@ -146,7 +146,7 @@ def test_monte_carlo_of_the_optimal_policy_matches_its_value(setting, ten_robots
 
 def test_policy_table_acts_optimally_and_evaluates_to_the_value(ten_robots):
     q, task = policy_table(ten_robots)
-    assert task.D == task.n_agents == 10 and q.shape == (11,) * 4 + (4, 5)
+    assert task.D == task.n_agents == 10 and q.shape == (286 + 1, 4, 5)  # the compositions of 10, then 0s
     policy = Policy(q, task)
     counts = ten_robots.space.counts
     costs = ten_robots.costs()
