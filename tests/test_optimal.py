@@ -258,7 +258,8 @@ def test_cli_writes_a_policy_file(tmp_path, capsys):
     (["--agents", "7", "--beta", "0.1", "--exact"], "not whole numbers"),
     (["--agents", "10", "--beta", "0.1"], "one of the arguments --exact --mu is required"),
     (["--agents", "10", "--beta", "0.1", "--mu", "-1"], "'-1' must be a finite number > 0"),
-    (["--agents", "60", "--beta", "0.1", "--exact", "--out", "x.npz"], "over the 500 MB limit"),
+    (["--grid", "3x3", "--agents", "18", "--beta", "0.1", "--mu", "0.01", "--initial", ",".join(["0.1111111111111111"]
+      * 9), "--target", ",".join(["0.1111111111111111"] * 9), "--out", "x.npz"], "over the 500 MB limit"),  # 1.56 M rows
     (["--agents", "10", "--beta", "0.1", "--exact", "--grid", "2by2"], "is not ROWSxCOLS"),
 ])
 def test_cli_bad_values_are_one_line_and_exit_2(argv, message, capsys):
