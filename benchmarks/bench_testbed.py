@@ -25,9 +25,10 @@ from robotherd.testbed import Testbed
 
 
 def swap_rows(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Initial poses of two facing rows of n / 2, and goals that swap the rows."""
+    """Initial poses of two facing rows of n / 2 (at most ten each), and goals that swap the rows."""
     k = n // 2
-    xs = np.linspace(-0.2 * (k - 1), 0.2 * (k - 1), k)  # 0.2 m apart: 2 m wide for five, 3 m for ten
+    half = 1.0 if k <= 5 else 1.35  # five 0.5 m apart over 2 m (as before), ten 0.3 m apart over 2.7 m
+    xs = np.linspace(-half, half, k)
     top = np.column_stack([xs, np.full(k, 0.5), np.full(k, -np.pi / 2)])
     bottom = np.column_stack([xs, np.full(k, -0.5), np.full(k, np.pi / 2)])
     return np.vstack([top, bottom]), np.vstack([bottom[:, :2], top[:, :2]])

@@ -5,10 +5,11 @@ State and table
     has a row group per discretized distribution ``F`` the dynamics can reach (:class:`robotherd.compositions.LevelIndex`:
     every composition of D by rank, then the level vectors with ``sum F != D`` that rounding reaches at the task's N,
     or from any fractions for the mean-field model), plus one last group for every other ``F`` (never reached in
-    training, so it stays 0, as an unvisited state of a dense table would: a policy tested at another N reads it).
-    Shape ``(rows, M, A)`` in float64: ``(C(D+M-1, M-1) + E + 1) M A`` values instead of the dense
-    ``(D+1)^M M A``; 3x3 grid at D = N = 10: 43,759 row groups for 11^9 = 2.4e9. Flattened, row
-    ``state_row(F, leader, ...) = level_row(F) * M + leader`` holds the A action values. Tables over 2 GiB are refused.
+    training, so it keeps its initial value, as an unvisited state of a dense table would: a policy tested at
+    another N reads it). Shape ``(rows, M, A)`` in float64: ``(C(D+M-1, M-1) + E + 1) M A`` values instead of the
+    dense ``(D+1)^M M A``; 3x3 grid at D = N = 10: 43,759 row groups for 11^9 = 2.4e9. Flattened, row
+    ``state_row(F, leader, ...) = level_row(F) * M + leader`` holds the A action values. Tables over 2 GiB are
+    refused.
 
 Actions: the leader's action set at its vertex v is the paper's ``A_v`` (eq. 4; :attr:`robotherd.graph.Graph.valid`): the moves
 along an out-edge of v and Stay. On the 2x2 grid a corner has Right or Left, Down or Up, and Stay; a move off the
