@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numba
@@ -107,7 +107,8 @@ def check_table_fits(policy: Policy, task: HerdingTask) -> None:
 
 
 def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 1000, max_iterations: int = 1000,
-             seed: int = 0, epsilon: float = 0.0) -> EvaluationResult:
+             seed: int = 0, epsilon: float = 0.0,
+             progress: Callable[[int], object] | None = None) -> EvaluationResult:
     """Run the test protocol (module docstring) and summarize it.
 
     Args:
@@ -117,6 +118,8 @@ def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 
         max_iterations: iterations per run at most (>= 1).
         seed: seed of the PCG64 generator behind the leader starts, ties, exploration and repulsion.
         epsilon: exploration probability in [0, 1] (0: greedy).
+        progress: called with the number of runs just finished after each chunk of runs (it does not change the
+            draws).
     """
     if not isinstance(policy, Policy):
         policy = load_policy(policy)
@@ -141,6 +144,8 @@ def evaluate(policy: Policy | str, task: HerdingTask | None = None, runs: int = 
         last = min(first + _CHUNK_RUNS, runs)
         _evaluate_kernel(policy.flat, float(epsilon), policy.mask_noops, last - first, int(max_iterations), arrays, rng,
                          iterations[first:last], terminated[first:last])
+        if progress is not None:
+            progress(last - first)
     seconds = time.perf_counter() - start
     return EvaluationResult(
         mean=float(iterations.mean()), std=float(iterations.std()), median=float(np.median(iterations)),
@@ -219,8 +224,10 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{exact.mean:.4f} iterations, P(T <= {exact.cap}) = {exact.success_rate:.10f}; trapped: "
               f"{exact.trapped_states} of {exact.reachable_states} reachable states")
     else:
-        result = evaluate(policy, task, runs=args.runs, max_iterations=args.max_iterations, seed=args.seed,
-                          epsilon=args.epsilon)
+        with cli.progress(total=args.runs, unit="runs", desc="test runs",
+                          disable=args.runs <= _CHUNK_RUNS) as bar:  # a bar only where it takes a while
+            result = evaluate(policy, task, runs=args.runs, max_iterations=args.max_iterations, seed=args.seed,
+                              epsilon=args.epsilon, progress=bar.update)
         figures = result.to_dict() | {"method": "montecarlo", "stuck_states": policy.stuck_states(task)}
         print(header)
         print(f"{result.runs} runs ({result.seconds:.3f} s): mean {result.mean:.2f} iterations, std "

@@ -110,17 +110,14 @@ def test_help_says_defaults_only_where_they_say_something():
 
 @pytest.mark.parametrize("module, args, sig, started", [
     ("robotherd.optimal", ["--agents", "60", "--beta", "0.1", "--exact"], signal.SIGINT, "value iteration"),
-    ("robotherd.evaluate", ["--policy", "sarsa", "--runs", "50000000"], signal.SIGTERM, None),
+    ("robotherd.evaluate", ["--policy", "sarsa", "--runs", "50000000"], signal.SIGTERM, "test runs"),
 ])
 def test_a_signal_mid_run_is_one_line_and_128_plus_the_signal(module, args, sig, started):
     proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    if started is not None:
-        seen = ""
-        while started not in seen and proc.poll() is None:  # the progress bar: the work has begun
-            seen += proc.stderr.read(1)
-    else:
-        time.sleep(4)  # past the imports, as a rule; the evaluation takes a minute
+    seen = ""
+    while started not in seen and proc.poll() is None:  # the progress bar: the work has begun
+        seen += proc.stderr.read(1)
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + sig and "Traceback" not in err and out == ""
