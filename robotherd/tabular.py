@@ -422,14 +422,20 @@ def state_index(f, leader: int, index: LevelIndex) -> int:
 
 
 @numba.njit(cache=True, inline="always")
-def state_row(levels, leader, D, dense, table, starts, lookup, first_sum, unseen):
-    """The row of the flat table for the discretized fractions ``levels`` (``F``, length M) and the leader:
-    ``level_row(F) * M + leader`` (:func:`robotherd.compositions.level_row` with the index's ``kernel``), and for levels outside the index the last row group, ``unseen`` (the
-    index's size). Every row index in robotherd is computed here."""
+def level_group(levels, D, dense, table, starts, lookup, first_sum, unseen):
+    """The row group of the discretized fractions ``levels`` (``F``, length M): ``level_row(F)``
+    (:func:`robotherd.compositions.level_row` with the index's ``kernel``), or for levels outside the index the last
+    group, ``unseen`` (the index's size). Group ``g`` holds the rows ``g * M + leader``; a kernel keeps the group
+    of its current ``F`` and recomputes it only when the counts change (after a Stay)."""
     group = level_row(levels, D, dense, table, starts, lookup, first_sum)
-    if group < 0:
-        group = unseen
-    return group * levels.shape[0] + leader
+    return unseen if group < 0 else group
+
+
+@numba.njit(cache=True, inline="always")
+def state_row(levels, leader, D, dense, table, starts, lookup, first_sum, unseen):
+    """The row of the flat table for the discretized fractions ``levels`` and the leader:
+    ``level_group(F) * M + leader`` (:func:`level_group`)."""
+    return level_group(levels, D, dense, table, starts, lookup, first_sum, unseen) * levels.shape[0] + leader
 
 
 @numba.njit(cache=True)
@@ -755,7 +761,8 @@ def _dtmc_episode(q, rule, task, alpha, epsilon, counts, levels, rng):
     sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
     if counts_terminal(counts, sq, exact, target_counts, mu):
         return 0
-    s = state_row(levels, leader, D, dense, table, starts, lookup, first_sum, unseen)
+    group = level_group(levels, D, dense, table, starts, lookup, first_sum, unseen)
+    s = group * m + leader
     a = choose_action(q, s, options, leader, n_choices(n_options, leader, mask_noops, counts[leader] == 0),
                       epsilon, rng)
     k = 0
@@ -765,10 +772,11 @@ def _dtmc_episode(q, rule, task, alpha, epsilon, counts, levels, rng):
             repel(counts, leader, repulsion, rng)
             sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
             done = counts_terminal(counts, sq, exact, target_counts, mu)
+            group = level_group(levels, D, dense, table, starts, lookup, first_sum, unseen)
         else:
             leader = move[leader, a]
         k += 1
-        s2 = state_row(levels, leader, D, dense, table, starts, lookup, first_sum, unseen)
+        s2 = group * m + leader  # only a Stay changes F, hence the group
         a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -1.0 if time_reward else -sq, s2, done, options,
                      leader, n_choices(n_options, leader, mask_noops, counts[leader] == 0), epsilon, k, rng)
         s = s2
@@ -794,7 +802,8 @@ def _meanfield_episode(q, rule, task, alpha, epsilon, counts, fractions, levels,
     sq = observe_fractions(fractions, D, target_fractions, levels)
     if _fractions_terminal(fractions, n, sq, exact, target_counts, mu):
         return 0
-    s = state_row(levels, leader, D, dense, table, starts, lookup, first_sum, unseen)
+    group = level_group(levels, D, dense, table, starts, lookup, first_sum, unseen)
+    s = group * m + leader
     a = choose_action(q, s, options, leader, n_choices(n_options, leader, mask_noops, fractions[leader] == 0.0),
                       epsilon, rng)
     k = 0
@@ -804,10 +813,11 @@ def _meanfield_episode(q, rule, task, alpha, epsilon, counts, fractions, levels,
             mean_field_step_inplace(fractions, leader, a, move, stay, neighbours, beta)
             sq = observe_fractions(fractions, D, target_fractions, levels)
             done = _fractions_terminal(fractions, n, sq, exact, target_counts, mu)
+            group = level_group(levels, D, dense, table, starts, lookup, first_sum, unseen)
         else:
             leader = move[leader, a]
         k += 1
-        s2 = state_row(levels, leader, D, dense, table, starts, lookup, first_sum, unseen)
+        s2 = group * m + leader  # only a Stay changes F, hence the group
         a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -1.0 if time_reward else -sq, s2, done, options,
                      leader, n_choices(n_options, leader, mask_noops, fractions[leader] == 0.0), epsilon, k, rng)
         s = s2
