@@ -1,7 +1,9 @@
-"""Gymnasium environment of the count-based herding chain, registered as ``robotherd/Herding-v0``."""
+"""Gymnasium environments of the count-based herding chain: ``robotherd/Herding-v0`` (:class:`HerdingEnv`, one
+target) and the goal-based ``robotherd/HerdingGoal-v0`` (:class:`HerdingGoalEnv`, a target per episode)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import gymnasium as gym
@@ -9,11 +11,13 @@ import numba
 import numpy as np
 from gymnasium import spaces
 
+from robotherd.compositions import binomials, count, unrank
 from robotherd.graph import Graph, grid
 from robotherd.swarm import step_inplace
-from robotherd.task import PAPER_INITIAL, PAPER_TARGET, REWARDS, HerdingTask, counts_terminal, level, squared_error
+from robotherd.task import (PAPER_INITIAL, PAPER_TARGET, REWARDS, HerdingTask, check_fractions, counts_terminal, level,
+                            squared_error, terminal_rows, whole_at)
 
-__all__ = ["HerdingEnv"]
+__all__ = ["HerdingEnv", "HerdingGoalEnv"]
 
 _FRAME_SIZE = (640, 360)
 
@@ -172,15 +176,19 @@ class HerdingEnv(gym.Env):
                              float(mu))
         self._squared = self.task.squared_error(self.counts)  # sum_v (n_v/N - T_v)^2 of the current counts
 
+    _OPTIONS = ("counts", "fractions", "leader")
+    """The keys :meth:`reset` takes in ``options``."""
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        allowed = ", ".join(self._OPTIONS)
         if options is not None and not isinstance(options, Mapping):
-            raise ValueError(f"reset options are {options!r}; give a dict with counts, fractions or leader")
+            raise ValueError(f"reset options are {options!r}; give a dict with any of {allowed}")
         options = dict(options or {})
-        unknown = set(options) - {"counts", "fractions", "leader"}
+        unknown = set(options) - set(self._OPTIONS)
         if unknown:
-            raise ValueError(f"reset options {sorted(map(str, unknown))} are unknown; allowed: counts, fractions, "
-                             f"leader")
+            raise ValueError(f"reset options {sorted(map(str, unknown))} are unknown; allowed: {allowed}")
+        self._reset_target(options)
         if "counts" in options and "fractions" in options:
             raise ValueError("reset options give both counts and fractions; give one of them")
         if "counts" in options:
@@ -195,7 +203,18 @@ class HerdingEnv(gym.Env):
             leader = int(self.np_random.integers(self.task.n_vertices))
         self.counts, self.leader = counts, leader
         self._squared = self.task.squared_error(counts)
-        return self.task.observe(counts, leader), self._info()
+        return self._observation(self.task.observe(counts, leader)), self._info()
+
+    def _reset_target(self, options: dict) -> None:
+        """Choose the episode's target at reset (after seeding, before the start): the task's own here."""
+
+    def _observation(self, observation: np.ndarray) -> np.ndarray:
+        """What reset and step return as the observation, from ``(F_0..F_{M-1}, leader)``."""
+        return observation
+
+    def _reward(self, terminated: bool) -> float:
+        """The reward of the step that left the current counts (``reward`` of the constructor)."""
+        return -1.0 if self.reward == "time" else -self._squared
 
     def step(self, action):
         if type(action) is not int:  # the common case first: a bool is not an int here
@@ -208,8 +227,8 @@ class HerdingEnv(gym.Env):
             raise ValueError(f"action is {action!r}; actions are 0..{self.action_space.n - 1}")
         observation, self.leader, self._squared, terminated = _step(
             self.counts, self.leader, action, *self._kernel_args, self.np_random, *self._target_args)
-        reward = -1.0 if self.reward == "time" else -self._squared
-        return observation, reward, bool(terminated), False, self._info()
+        terminated = bool(terminated)
+        return self._observation(observation), self._reward(terminated), terminated, False, self._info()
 
     def action_masks(self) -> np.ndarray:
         """The available actions at the leader's vertex as booleans, ``(A,)`` (sb3-contrib's ``MaskablePPO``
@@ -288,3 +307,145 @@ class HerdingEnv(gym.Env):
         draw_fraction_panel(draw, (grid_w + pad, 30, w - pad, h - int(40 * scale)), self.task.target_fractions,
                             self.counts, scale)
         return np.asarray(image)
+
+
+class HerdingGoalEnv(HerdingEnv):
+    """The herding chain as a goal-based task, registered as ``robotherd/HerdingGoal-v0``: the target distribution
+    is the goal, drawn at every reset, and the observation is a dict in the convention of Gymnasium-Robotics' goal
+    environments, so that hindsight experience replay (which relabels a transition with a goal the episode reached
+    later, ``compute_reward(achieved_goal, other_goal, info)``) works as with any goal environment.
+
+    Dynamics, actions, the start, the action mask, rendering and ``info`` are those of :class:`HerdingEnv`; the
+    target changes per episode.
+
+    ## Observation space
+
+    ``Dict``:
+
+    | key | space | value |
+    |---|---|---|
+    | ``observation`` | ``MultiDiscrete([D+1] * M + [M])`` | ``(F_0..F_{M-1}, leader)``, as :class:`HerdingEnv` |
+    | ``achieved_goal`` | ``Box(0, 1, (M,), float64)`` | the fractions ``S_v = n_v / N`` now |
+    | ``desired_goal`` | ``Box(0, 1, (M,), float64)`` | the target fractions ``T_v`` of the episode |
+
+    ## Goals
+
+    At reset the target is ``options["target"]`` (fractions), else the constructor's ``target``, else one drawn
+    uniformly from ``self.np_random`` among the distributions the discretization expresses: the compositions
+    ``f`` of ``D`` into M parts, ``T = f / D`` (``C(D+M-1, M-1)`` targets, 286 on the 2x2 grid at D=10). With
+    ``exact=True`` a target must be whole at N, so the drawn ones are ``f / g`` for the compositions ``f`` of
+    ``g = gcd(N, D)`` (every fraction that is a multiple of both 1/N and 1/D); a given one may be any fractions
+    whole at N. A drawn target may equal the start.
+
+    ## Reward and episode end
+
+    :meth:`compute_reward` ``(achieved_goal, desired_goal, info)`` is 0 where the achieved fractions meet the
+    desired target and -1 elsewhere, for one goal ``(M,)`` (a float) or a batch ``(..., M)`` (an array): the time
+    reward, -1 for every iteration that does not end at the target. An episode of T iterations returns
+    ``-(T - 1)``; it orders policies as ``reward="time"``'s ``-T`` does. "Meet" is the task's terminal rule
+    (:func:`robotherd.task.counts_terminal`): with ``exact=True`` the counts ``N S`` equal ``N T``, else
+    ``MSE = mean_v (S_v - T_v)^2 < mu``, computed by the same compiled functions as the step, so the step's reward
+    is ``compute_reward(obs["achieved_goal"], obs["desired_goal"], info)`` bit for bit, and it terminates exactly
+    where :meth:`compute_terminated` holds. Truncation: 5000 steps (the registration's ``max_episode_steps``).
+
+    ## Arguments
+
+    Those of :class:`HerdingEnv` (by keyword) but ``reward``; ``target`` is None (the default: drawn at every reset)
+    or the target of every episode.
+
+    Bad arguments and reset options raise ``ValueError`` naming the value and what is allowed.
+    """
+
+    _OPTIONS = HerdingEnv._OPTIONS + ("target",)
+
+    def __init__(self, target: Sequence[float] | None = None, **kwargs):
+        if "reward" in kwargs:
+            raise ValueError(f"reward is {kwargs['reward']!r}; the goal env takes no reward argument (its reward is "
+                             f"compute_reward's: 0 at the target, else -1)")
+        super().__init__(target=kwargs.get("initial", PAPER_INITIAL) if target is None else target, reward="time",
+                         **kwargs)
+        task = self.task
+        m = task.n_vertices
+        self.fixed_target = None if target is None else task.target_fractions.copy()
+        self._goal_total = math.gcd(task.n_agents, task.D) if task.exact else task.D  # drawn targets: f / this
+        self._goal_table = binomials(self._goal_total, m)
+        self._n_goals = count(self._goal_total, m)
+        goal = spaces.Box(0.0, 1.0, shape=(m,), dtype=np.float64)
+        self.observation_space = spaces.Dict(
+            {"observation": self.observation_space, "achieved_goal": goal, "desired_goal": goal})
+
+    def _reset_target(self, options: dict) -> None:
+        if "target" in options:
+            target = _option("target", options["target"], self._check_target)
+        elif self.fixed_target is not None:
+            target = self.fixed_target
+        else:
+            f = unrank(int(self.np_random.integers(self._n_goals)), self._goal_total, self._goal_table,
+                       np.empty(self.task.n_vertices, dtype=np.int64))
+            target = f / self._goal_total
+        self.task = self.task.with_target(target)
+        self._target_args = self._target_args[:1] + (self.task.target_fractions, self.task.exact,
+                                                     self.task.kernel_target_counts, self.task.mu)
+
+    def _check_target(self, target) -> np.ndarray:
+        """``target`` as fractions, checked: M of them, >= 0, summing to 1, and with ``exact`` whole at N."""
+        task = self.task
+        fractions = check_fractions(target, task.n_vertices, "target")
+        if task.exact and not whole_at(fractions, task.n_agents):
+            raise ValueError(f"an exact target must be fractions n_v/{task.n_agents} (whole at N={task.n_agents}); "
+                             f"N*target is {np.round(fractions * task.n_agents, 6).tolist()}")
+        return fractions
+
+    def _observation(self, observation: np.ndarray) -> dict:
+        return {"observation": observation, "achieved_goal": self.counts / self.task.n_agents,
+                "desired_goal": self.task.target_fractions.copy()}
+
+    def _reward(self, terminated: bool) -> float:
+        return 0.0 if terminated else -1.0
+
+    def compute_terminated(self, achieved_goal, desired_goal, info=None):
+        """Whether the achieved fractions meet the desired target (the terminal rule; class docstring), for one
+        goal ``(M,)`` (a bool) or a batch ``(..., M)`` (a bool array of shape ``(...)``); ``info`` is not used.
+
+        Raises ``ValueError`` for shapes that are not ``(..., M)`` (``desired_goal`` may broadcast), an achieved goal
+        that is not counts of N robots (``n_v / N``, summing to 1), or, with ``exact``, a desired one not whole at N.
+        """
+        task = self.task
+        n, m = task.n_agents, task.n_vertices
+        try:
+            achieved, desired = np.broadcast_arrays(np.asarray(achieved_goal, dtype=np.float64),
+                                                    np.asarray(desired_goal, dtype=np.float64))
+        except ValueError:
+            raise ValueError(f"achieved_goal of shape {np.shape(achieved_goal)} and desired_goal of shape "
+                             f"{np.shape(desired_goal)} do not broadcast; give (..., {m}) arrays") from None
+        if achieved.shape[-1:] != (m,):
+            raise ValueError(f"goals have shape {achieved.shape}; they must be (..., {m}), fractions per vertex")
+        shape = achieved.shape[:-1]
+        achieved, desired = achieved.reshape(-1, m), np.ascontiguousarray(desired.reshape(-1, m))
+        counts = np.rint(achieved * n)
+        valid = whole_at(achieved, n) & np.all(counts >= 0, axis=1) & (counts.sum(axis=1) == n)
+        if not np.all(valid):
+            raise ValueError(f"achieved_goal {achieved[~valid][0].tolist()} is not fractions n_v/{n} of the N={n} "
+                             f"robots, as the env returns them")
+        if task.exact:
+            whole = whole_at(desired, n)
+            if not np.all(whole):
+                raise ValueError(f"desired_goal {desired[~whole][0].tolist()} is not whole at N={n}; an exact "
+                                 f"target is fractions n_v/{n}")
+            targets = np.rint(desired * n).astype(np.int64)
+        else:
+            targets = np.broadcast_to(task.kernel_target_counts, counts.shape)
+        met = terminal_rows(counts.astype(np.int64), n, desired, task.exact, targets, float(task.mu))
+        return bool(met[0]) if not shape else met.reshape(shape)
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None):
+        """0 where :meth:`compute_terminated` holds, -1 elsewhere: a float for one goal ``(M,)``, a float64 array of
+        shape ``(...)`` for a batch ``(..., M)`` (``info`` is not used; it may be one dict or an array of them)."""
+        met = self.compute_terminated(achieved_goal, desired_goal, info)
+        return np.where(met, 0.0, -1.0) if isinstance(met, np.ndarray) else (0.0 if met else -1.0)
+
+    def compute_truncated(self, achieved_goal, desired_goal, info=None):
+        """False: only the step limit of the registration truncates an episode (the goal convention's hook)."""
+        shape = np.shape(achieved_goal)[:-1]
+        return np.zeros(shape, dtype=bool) if shape else False
+

@@ -20,6 +20,7 @@ terminal set (:mod:`robotherd.optimal`).
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -28,8 +29,8 @@ import numpy as np
 
 from robotherd.graph import EdgeRates, Graph, grid
 
-__all__ = ["PAPER_INITIAL", "PAPER_TARGET", "REWARDS", "HerdingTask", "check_fractions", "counts_terminal", "level", "levels",
-           "squared_error", "terminal_rows"]
+__all__ = ["PAPER_INITIAL", "PAPER_TARGET", "REWARDS", "HerdingTask", "check_fractions", "counts_terminal", "level",
+           "levels", "squared_error", "terminal_rows", "whole_at"]
 
 REWARDS = ("paper", "time")
 """The rewards a learner can take: ``paper``, ``R = -sum_v (S_v - T_v)^2`` (:meth:`HerdingTask.reward`), or
@@ -79,11 +80,13 @@ def counts_terminal(counts, sq_error, exact, target_counts, mu):
 
 @numba.njit(cache=True)
 def terminal_rows(counts, n, target_fractions, exact, target_counts, mu):
-    """:func:`counts_terminal` of every row of ``counts`` (``(S, M)``); ``(S,)`` bool."""
+    """:func:`counts_terminal` of every row of ``counts`` (``(S, M)``), each against its own row of
+    ``target_fractions`` and ``target_counts`` (``(S, M)``; one target for all: a ``numpy.broadcast_to`` view);
+    ``(S,)`` bool."""
     out = np.empty(counts.shape[0], dtype=np.bool_)
     for i in range(counts.shape[0]):
         row = counts[i]
-        out[i] = counts_terminal(row, squared_error(row, n, target_fractions), exact, target_counts, mu)
+        out[i] = counts_terminal(row, squared_error(row, n, target_fractions[i]), exact, target_counts[i], mu)
     return out
 
 
@@ -102,10 +105,16 @@ def check_fractions(fractions, m: int, name: str) -> np.ndarray:
     return array
 
 
+def whole_at(fractions: np.ndarray, n: int) -> np.ndarray:
+    """Whether ``N * fractions`` are whole numbers within ``1e-9 N``, along the last axis (a bool per row)."""
+    scaled = fractions * n
+    return np.all(np.abs(scaled - np.round(scaled)) <= FRACTION_TOLERANCE * max(n, 1), axis=-1)
+
+
 def _whole_counts(fractions: np.ndarray, n: int, name: str) -> np.ndarray:
     scaled = fractions * n
     counts = np.round(scaled)
-    if np.any(np.abs(scaled - counts) > FRACTION_TOLERANCE * max(n, 1)):
+    if not whole_at(fractions, n):
         raise ValueError(
             f"{name} {fractions.tolist()} times N={n} is {[float(f'{x:.6g}') for x in scaled]}, not whole numbers; "
             f"choose N so that every N*fraction is an integer"
@@ -156,11 +165,23 @@ class HerdingTask:
             raise ValueError(f"mu is {self.mu!r}; it must be a finite number > 0")
         initial = check_fractions(self.initial, m, "initial")
         target = check_fractions(self.target, m, "target")
-        set_ = object.__setattr__
-        set_(self, "rates", self.graph.rates(self.beta))
-        set_(self, "target_fractions", target)
-        set_(self, "target_counts", _whole_counts(target, self.n_agents, "exact target") if self.exact else None)
-        set_(self, "initial_counts", _whole_counts(initial, self.n_agents, "initial"))
+        object.__setattr__(self, "rates", self.graph.rates(self.beta))
+        self._set_target(target)
+        object.__setattr__(self, "initial_counts", _whole_counts(initial, self.n_agents, "initial"))
+
+    def _set_target(self, target: np.ndarray) -> None:
+        object.__setattr__(self, "target_fractions", target)
+        object.__setattr__(self, "target_counts",
+                           _whole_counts(target, self.n_agents, "exact target") if self.exact else None)
+
+    def with_target(self, target: Sequence[float]) -> HerdingTask:
+        """This task with another target, checked as the constructor checks it; the rest (the graph's rates
+        included) is shared, not rebuilt, so that a goal-based env can change the target every episode cheaply."""
+        fractions = check_fractions(target, self.n_vertices, "target")
+        task = copy.copy(self)
+        object.__setattr__(task, "target", tuple(fractions.tolist()))
+        task._set_target(fractions)
+        return task
 
     @property
     def n_vertices(self) -> int:
@@ -219,8 +240,9 @@ class HerdingTask:
 
     def terminal_mask(self, counts: np.ndarray) -> np.ndarray:
         """:meth:`is_terminal` of every row of ``counts`` (``(S, M)``), compiled; ``(S,)`` bool."""
-        return terminal_rows(np.ascontiguousarray(counts, dtype=np.int64), self.n_agents, self.target_fractions,
-                             self.exact, self.kernel_target_counts, float(self.mu))
+        counts = np.ascontiguousarray(counts, dtype=np.int64)
+        return terminal_rows(counts, self.n_agents, np.broadcast_to(self.target_fractions, counts.shape), self.exact,
+                             np.broadcast_to(self.kernel_target_counts, counts.shape), float(self.mu))
 
     def discretize(self, counts: np.ndarray) -> np.ndarray:
         """``F_v = floor(D n_v / N + 1/2)``, exactly, in integers (:func:`level`)."""

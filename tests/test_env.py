@@ -4,7 +4,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import robotherd
-from robotherd.env import HerdingEnv
+from robotherd.env import HerdingEnv, HerdingGoalEnv
 
 
 def test_registered_with_the_episode_limit():
@@ -196,3 +196,154 @@ def test_the_compiled_step_agrees_with_the_task(kwargs):
         assert terminated == task.is_terminal(counts)
         if terminated:
             env.reset()
+
+
+# The goal-based env: robotherd/HerdingGoal-v0.
+
+def goal_episode(env, seed, steps=300):
+    """Observations, rewards, terminations and infos of a seeded random episode of ``env`` (HerdingGoalEnv)."""
+    obs, info = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    observations, rewards, ends, infos = [obs], [], [], [info]
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample(mask=info["action_mask"]))
+        observations.append(obs)
+        rewards.append(reward)
+        ends.append(terminated)
+        infos.append(info)
+        assert not truncated
+        if terminated:
+            break
+    return observations, np.array(rewards), np.array(ends), infos
+
+
+def test_goal_env_is_registered_with_dict_observations():
+    env = gym.make(robotherd.GOAL_ENV_ID, n_agents=10, exact=True)
+    assert env.spec.max_episode_steps == 5000 and isinstance(env.unwrapped, HerdingGoalEnv)
+    space = env.observation_space
+    assert set(space.spaces) == {"observation", "achieved_goal", "desired_goal"}
+    assert space["observation"] == gym.spaces.MultiDiscrete([11, 11, 11, 11, 4])
+    assert space["achieved_goal"] == space["desired_goal"] == gym.spaces.Box(0.0, 1.0, (4,), np.float64)
+    obs, _ = env.reset(seed=0)
+    assert space.contains(obs)
+
+
+def test_goal_env_passes_check_env():
+    check_env(HerdingGoalEnv(n_agents=10, exact=True), skip_render_check=True)
+    env = gym.make(robotherd.GOAL_ENV_ID, render_mode="rgb_array")
+    env.unwrapped.spec = env.spec
+    check_env(env.unwrapped)
+
+
+@pytest.mark.parametrize("kwargs", [dict(n_agents=10, exact=True), dict(n_agents=20, mu=0.01)])
+def test_step_reward_is_compute_reward_of_the_achieved_goal(kwargs):
+    env = HerdingGoalEnv(**kwargs)
+    episodes = 0
+    for seed in range(20):
+        observations, rewards, ends, infos = goal_episode(env, seed, steps=200)
+        achieved = np.array([o["achieved_goal"] for o in observations[1:]])
+        desired = np.array([o["desired_goal"] for o in observations[1:]])
+        for a, d, reward, end, info in zip(achieved, desired, rewards, ends, infos[1:]):
+            one = env.compute_reward(a, d, info)
+            assert one == reward and type(one) is float and env.compute_truncated(a, d, info) is False
+            np.testing.assert_array_equal(a, info["counts"] / env.task.n_agents)
+        batch = env.compute_reward(achieved, desired, np.array(infos[1:]))  # as HER replay buffers call it
+        assert batch.dtype == np.float64 and batch.shape == rewards.shape
+        np.testing.assert_array_equal(batch, rewards)
+        np.testing.assert_array_equal(env.compute_terminated(achieved, desired), ends)
+        np.testing.assert_array_equal(rewards, np.where(ends, 0.0, -1.0))  # -1 per iteration short of the target
+        episodes += bool(ends[-1])
+    assert episodes > 0  # some episodes do reach their drawn target, so the 0 reward is exercised
+
+
+def test_relabelled_goals_give_0_where_met_and_minus_1_elsewhere():
+    exact = HerdingGoalEnv(n_agents=10, exact=True)
+    observations, _, _, _ = goal_episode(exact, seed=1, steps=60)
+    achieved = np.array([o["achieved_goal"] for o in observations])
+    # 'future' relabelling: each transition's goal becomes what was achieved k steps later
+    for k in (0, 1, 5):
+        relabelled = exact.compute_reward(achieved[: len(achieved) - k], achieved[k:], None)
+        same = np.all(achieved[: len(achieved) - k] == achieved[k:], axis=1)
+        np.testing.assert_array_equal(relabelled, np.where(same, 0.0, -1.0))
+    assert (exact.compute_reward(achieved[:-5], achieved[5:]) == -1).any()
+    by_mu = HerdingGoalEnv(n_agents=10, mu=0.01)
+    achieved = np.array([[0.2, 0.3, 0.4, 0.1], [0.2, 0.3, 0.4, 0.1], [0.1, 0.4, 0.4, 0.1], [0.0, 0.0, 0.0, 1.0]])
+    desired = np.array([[0.1, 0.4, 0.4, 0.1], [0.4, 0.1, 0.4, 0.1], [0.1, 0.4, 0.4, 0.1], [0.1, 0.4, 0.4, 0.1]])
+    met = [0.0, -1.0, 0.0, -1.0]  # MSE 0.005, 0.02, 0, 0.285 against mu = 0.01
+    np.testing.assert_array_equal(by_mu.compute_reward(achieved, desired, None), met)
+    np.testing.assert_array_equal(exact.compute_reward(achieved, desired, None), [-1.0, -1.0, 0.0, -1.0])
+    np.testing.assert_array_equal(exact.compute_reward(achieved, [0.1, 0.4, 0.4, 0.1]), [-1, -1, 0, -1])  # broadcast
+    assert exact.compute_reward(achieved.reshape(2, 2, 4), desired.reshape(2, 2, 4)).shape == (2, 2)
+    assert exact.compute_terminated(achieved[2], desired[2]) is True
+    assert exact.compute_reward(achieved[2], desired[2]) == 0
+
+
+@pytest.mark.parametrize("achieved, desired, message", [
+    ([0.5, 0.5], [0.5, 0.5], r"shape \(2,\); they must be \(\.\.\., 4\)"),
+    (np.zeros((3, 4)), np.zeros((2, 4)), "do not broadcast"),
+    ([0.15, 0.35, 0.4, 0.1], [0.1, 0.4, 0.4, 0.1], r"achieved_goal \[0.15, 0.35, 0.4, 0.1\] is not fractions n_v/10"),
+    ([0.2, 0.4, 0.4, 0.1], [0.1, 0.4, 0.4, 0.1], "is not fractions n_v/10"),
+    ([0.1, 0.4, 0.4, 0.1], [0.15, 0.35, 0.4, 0.1], r"desired_goal \[0.15, 0.35, 0.4, 0.1\] is not whole at N=10"),
+])
+def test_compute_reward_refuses_goals_it_cannot_judge(achieved, desired, message):
+    with pytest.raises(ValueError, match=message):
+        HerdingGoalEnv(n_agents=10, exact=True).compute_reward(np.array(achieved), np.array(desired), None)
+
+
+def test_goals_are_drawn_from_the_seeded_generator_over_every_expressible_target():
+    def targets(env, seed, n):
+        env.reset(seed=seed)
+        return [tuple(env.reset()[0]["desired_goal"]) for _ in range(n)]
+
+    env = HerdingGoalEnv(n_agents=10, exact=True)
+    drawn = targets(env, 0, 3000)
+    assert drawn == targets(HerdingGoalEnv(n_agents=10, exact=True), 0, 3000) and drawn != targets(env, 1, 3000)
+    levels = {tuple(np.rint(np.array(t) * 10).astype(int)) for t in drawn}
+    assert len(levels) == len(set(drawn)) == 286 and all(sum(f) == 10 for f in levels)  # every composition of 10
+    coarse = {tuple(t) for t in targets(HerdingGoalEnv(n_agents=4, initial=(1, 0, 0, 0), D=10, exact=True), 0, 300)}
+    assert coarse == {tuple(np.array(f) / 2) for f in np.ndindex(3, 3, 3, 3) if sum(f) == 2}  # gcd(4, 10) = 2
+    first, second = (goal_episode(HerdingGoalEnv(n_agents=20), 7, 50) for _ in range(2))
+    for a, b in zip(first[0], second[0]):
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_a_target_option_or_argument_sets_the_goal_and_the_chain_is_herding_v0s():
+    env = HerdingGoalEnv(n_agents=10, exact=True)
+    obs, _ = env.reset(seed=3, options={"target": [0.0, 0.5, 0.5, 0.0], "leader": 1})
+    np.testing.assert_array_equal(obs["desired_goal"], [0.0, 0.5, 0.5, 0.0])
+    np.testing.assert_array_equal(env.task.target_counts, [0, 5, 5, 0])
+    plain = HerdingEnv(n_agents=10, exact=True, target=(0.0, 0.5, 0.5, 0.0))
+    plain_obs, _ = plain.reset(seed=3, options={"leader": 1})
+    np.testing.assert_array_equal(obs["observation"], plain_obs)
+    for action in [4, 3, 4, 2, 0, 4, 1, 4, 3, 4] * 5:  # the same seeded chain, step by step
+        goal_step, plain_step = env.step(action), plain.step(action)
+        np.testing.assert_array_equal(goal_step[0]["observation"], plain_step[0])
+        assert goal_step[2] == plain_step[2] and goal_step[4]["mse"] == plain_step[4]["mse"]
+    fixed = HerdingGoalEnv(n_agents=10, exact=True, target=(1.0, 0.0, 0.0, 0.0))
+    assert all(fixed.reset(seed=s)[0]["desired_goal"].tolist() == [1, 0, 0, 0] for s in range(5))
+    obs, _ = fixed.reset(options={"target": [0.0, 0.0, 0.0, 1.0], "counts": [0, 0, 0, 10], "leader": 3})
+    _, reward, terminated, _, _ = fixed.step(4)  # Stay with every robot at the target: a follower may leave
+    assert terminated == (reward == 0.0)
+
+
+@pytest.mark.parametrize("target, message", [
+    ([0.5, 0.5], r"reset option target=\[0.5, 0.5\]: target is \[0.5, 0.5\]: 2 values; the graph has 4 vertices"),
+    ([0.15, 0.35, 0.4, 0.1], r"target=\[0.15, 0.35, 0.4, 0.1\]: an exact target must be fractions n_v/10 \(whole at "
+                             r"N=10\); N\*target is \[1.5, 3.5, 4.0, 1.0\]"),
+    ([0.5, 0.5, 0.5, -0.5], "fractions must be finite and >= 0"),
+    ([0.5, 0.5, 0.5, 0.5], "it must sum to 1"),
+    ("abcd", "target='abcd': target is 'abcd'; it must be 4 numbers"),
+    (None, "target=None"),
+])
+def test_a_bad_target_option_is_a_value_error_naming_it(target, message):
+    env = HerdingGoalEnv(n_agents=10, exact=True)
+    with pytest.raises(ValueError, match=message):
+        env.reset(seed=0, options={"target": target})
+    with pytest.raises(ValueError, match=r"\['goal'\] are unknown; allowed: counts, fractions, leader, target"):
+        env.reset(options={"goal": target})
+
+
+def test_the_goal_env_takes_no_reward_argument():
+    with pytest.raises(ValueError, match="reward is 'paper'; the goal env takes no reward argument"):
+        HerdingGoalEnv(reward="paper")

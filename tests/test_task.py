@@ -97,3 +97,19 @@ def test_differences_name_what_a_policy_did_not_learn():
         "beta=0.05 (trained at 0.1)", "N=20 (trained at 10)", "D=5 (trained at 10)",
         "target [0.25, 0.25, 0.25, 0.25] (trained for [0.1, 0.4, 0.4, 0.1])",
         "MSE < 0.001 (trained to exact target [1, 4, 4, 1])"]
+
+
+def test_with_target_is_the_task_built_with_that_target():
+    for exact in (True, False):
+        task = HerdingTask(n_agents=10, exact=exact, mu=0.01)
+        moved, built = task.with_target([0.0, 0.5, 0.5, 0.0]), HerdingTask(n_agents=10, exact=exact, mu=0.01,
+                                                                            target=(0.0, 0.5, 0.5, 0.0))
+        assert moved.to_dict() == built.to_dict() and moved.rates is task.rates and not moved.differences(built)
+        np.testing.assert_array_equal(moved.kernel_target_counts, built.kernel_target_counts)
+        for counts in ([0, 5, 5, 0], [1, 4, 5, 0], [1, 4, 4, 1]):
+            assert moved.is_terminal(np.array(counts)) == built.is_terminal(np.array(counts))
+        np.testing.assert_array_equal(task.target_fractions, [0.1, 0.4, 0.4, 0.1])  # the original is unchanged
+    with pytest.raises(ValueError, match="N=10 is"):
+        HerdingTask(n_agents=10, exact=True).with_target([0.15, 0.35, 0.4, 0.1])
+    with pytest.raises(ValueError, match="target is"):
+        HerdingTask(n_agents=10).with_target([0.5, 0.5])
