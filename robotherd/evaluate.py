@@ -11,6 +11,10 @@ population standard deviation, ``p90`` numpy's linearly interpolated 90th percen
 The state a policy sees is discretized with the policy's own D and the evaluated task's N, so a policy trained at
 one N can be tried at another; the task's graph and D must match the table.
 
+A goal-conditioned policy (``--target any`` in training) is evaluated for one target at a time: ``--target T``
+(fractions, multiples of 1/D) with ``--initial F`` (fractions, whole at N) for one pair, or ``--pairs all | K``
+for the ratio to the optimum over many start/target pairs (:mod:`robotherd.pairs`: mean, worst and quantiles).
+
 Command line: ``python -m robotherd.evaluate --policy sarsa [--agents ...] [--json]`` (``--help`` for all).
 """
 
@@ -99,7 +103,11 @@ def _evaluate_kernel(q, epsilon, mask_noops, runs, max_iterations, task, rng, it
 
 
 def check_table_fits(policy: Policy, task: HerdingTask) -> None:
-    """Raise ``ValueError`` unless ``policy``'s table can be read on ``task``: the same graph and D."""
+    """Raise ``ValueError`` unless ``policy``'s table can be read on ``task``: the same graph and D, and one
+    target (a goal-conditioned policy's table for a target is :meth:`Policy.for_target`)."""
+    if policy.goal_conditioned:
+        raise ValueError("the policy is goal-conditioned: evaluate its table for one target (Policy.for_target, "
+                         "--target on the command line)")
     if task.graph != policy.task.graph:
         raise ValueError(f"the task's graph {task.graph!r} is not the policy's {policy.task.graph!r}")
     if task.D != policy.task.D:
@@ -172,16 +180,26 @@ def _parser() -> cli.ArgumentParser:
     target = parser.add_mutually_exclusive_group()
     target.add_argument("--mu", type=cli.positive_float, help="terminate when MSE < MU (default: the policy's)")
     target.add_argument("--exact", action="store_true", help="terminate on the exact target counts N*T")
+    parser.add_argument("--initial", type=cli.fraction_list, metavar="F0,F1,...",
+                        help="start fractions per vertex, whole at N (default: the policy's)")
+    parser.add_argument("--target", type=cli.fraction_list, metavar="T0,T1,...",
+                        help="target fractions per vertex: any multiple of 1/D for a goal-conditioned policy "
+                             "(required there unless --pairs), else only the policy's own")
+    parser.add_argument("--pairs", type=_pairs, metavar="all|K",
+                        help="goal-conditioned policies: evaluate every start/target pair (all) or K pairs drawn "
+                             "with --seed, against the optimum of each target; prints the mean, worst and "
+                             "quantiles of the ratio (--method exact: one exact evaluation per target)")
     parser.add_argument("--runs", type=cli.positive_int, default=1000, help="number of test runs")
     parser.add_argument("--max-iterations", type=cli.positive_int, default=1000, help="iteration cap per run")
     parser.add_argument("--seed", type=cli.non_negative_int, default=0, help="seed of the test runs")
     parser.add_argument("--epsilon", type=cli.probability, default=0.0,
                         help="exploration probability (0: greedy)")
     parser.add_argument("--strict", action="store_true", help=cli.STRICT_HELP)
-    parser.add_argument("--method", choices=("montecarlo", "exact"), default="montecarlo",
+    parser.add_argument("--method", choices=("montecarlo", "exact"),
                         help="montecarlo: --runs sampled runs; exact: the absorbing chain over (counts, leader) "
                              "solved for E[min(T, cap)] and P(T <= cap), ties split evenly, no noise "
-                             "(robotherd.exact; count states must fit in memory: the 2x2 grid to N=100 and beyond)")
+                             "(robotherd.exact; count states must fit in memory: the 2x2 grid to N=100 and beyond); "
+                             "default montecarlo, exact with --pairs")
     parser.add_argument("--optimum", action="store_true",
                         help="also solve the optimal leader for the task (robotherd.optimal) and print the ratio")
     parser.add_argument("--json", action="store_true",
@@ -191,9 +209,56 @@ def _parser() -> cli.ArgumentParser:
     return parser
 
 
+def _pairs(text: str) -> int | str:
+    """``all`` or a positive integer."""
+    return "all" if text.strip().lower() == "all" else cli.positive_int(text)
+
+
+def _main_pairs(args, policy: Policy) -> int:
+    """``--pairs``: the pairs evaluation of a goal-conditioned policy on its own task (:mod:`robotherd.pairs`)."""
+    from robotherd.pairs import evaluate_pairs  # builds on this module
+
+    for flag in ("initial", "target", "agents", "beta", "D", "mu"):
+        if getattr(args, flag) is not None:
+            raise ValueError(f"--pairs evaluates the policy's own task over its start/target pairs; leave out "
+                             f"--{flag.replace('_', '-')}")
+    if args.exact or args.optimum or args.epsilon > 0:
+        raise ValueError("--pairs evaluates the greedy policy on its own task against the optimum of each target; "
+                         "leave out --exact, --optimum and --epsilon")
+    if not policy.goal_conditioned:
+        raise ValueError(f"--pairs needs a goal-conditioned policy (trained with --target any); {args.policy!r} has "
+                         f"one target")
+    task = policy.task
+    with cli.progress(unit="target", desc="targets", disable=False) as bar:
+        result = evaluate_pairs(policy, args.pairs, seed=args.seed, method=args.method, cap=args.max_iterations,
+                                runs=args.runs, progress=bar.update)
+    figures = result.summary(task.D)
+    end = "exact targets" if task.exact else f"MSE < {task.mu:g}"
+    print(f"{policy.path or policy}: goal-conditioned {policy.algorithm}, N={task.n_agents}, beta={task.beta}, "
+          f"D={task.D}, {end}")
+    quantiles = ", ".join(f"{q}: {v:.4f}" for q, v in figures["quantiles"].items())
+    worst = figures["worst"]
+    print(f"{figures['pairs']} pairs over {figures['targets']} targets ({args.method}, {result.seconds:.1f} s): "
+          f"ratio to the optimum mean {figures['mean_ratio']:.4f}, quantiles {quantiles}; worst "
+          f"{worst['ratio']:.4f} from {worst['initial']} to {worst['target']} ({worst['mean']:.2f} against "
+          f"{worst['optimum']:.2f}); least P(T <= {args.max_iterations}) {figures['min_success']:.10f}")
+    if args.json:
+        print(json.dumps(figures))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     policy = load_policy(args.policy)
+    if args.pairs is not None:
+        args.method = args.method or "exact"
+        return _main_pairs(args, policy)
+    args.method = args.method or "montecarlo"
+    if args.target is not None:
+        policy = policy.for_target(args.target)
+    elif policy.goal_conditioned:
+        raise ValueError(f"{args.policy!r} is goal-conditioned: give --target T0,T1,... (fractions, multiples of "
+                         f"1/{policy.task.D}) or --pairs")
     base = policy.task
     changes = {}
     if args.agents is not None:
@@ -206,14 +271,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         changes.update(mu=args.mu, exact=False)
     if args.exact:
         changes["exact"] = True
+    if args.initial is not None:
+        changes["initial"] = tuple(args.initial)
     task = HerdingTask(base.graph, changes.get("beta", base.beta), changes.get("n_agents", base.n_agents),
-                       base.initial, base.target, changes.get("D", base.D), changes.get("mu", base.mu),
+                       changes.get("initial", base.initial), base.target, changes.get("D", base.D),
+                       changes.get("mu", base.mu),
                        changes.get("exact", base.exact)) if changes else base
     check_table_fits(policy, task)  # an error before a warning
     cli.check_task(PROG, policy, task, args.strict)
     end = f"exact target {np.round(task.target_fractions * task.n_agents).astype(int).tolist()}" if task.exact \
         else f"MSE < {task.mu:g}"
-    header = f"{policy.path or policy}: {policy.algorithm}, N={task.n_agents}, beta={task.beta}, D={task.D}, {end}"
+    header = (f"{policy.path or policy}: {policy.algorithm}, N={task.n_agents}, beta={task.beta}, D={task.D}, {end}"
+              f", from {task.initial_counts.tolist()}")
     if args.method == "exact":
         if args.epsilon > 0:
             raise ValueError(f"--epsilon is {args.epsilon:g}; --method exact evaluates the greedy policy (epsilon 0)")

@@ -20,6 +20,18 @@ terminated). The push stops early once the live mass is below ``tol`` (default 1
 the cap) from which no path of ``P_pi`` with positive probability leads to the terminal set: the policy never
 terminates from it. They are found by a backward search on the support of ``P_pi`` from the terminal set.
 
+**Every start at once** (:func:`evaluate_starts`): the same figures from each state ``(n, l)`` as start, by the
+backward recursion on the live states (``P_pi`` applied to columns instead of pushing rows)::
+
+    a_0 = 1 on live states outside R,   a_{k+1} = 1[live, not R] P_pi a_k,        (alive, never in R)
+    b_0 = 1 on R,                       b_{k+1} = 1[R] + 1[live, not R] P_pi b_k,  (in R by step k)
+
+with ``R`` the trapped states (no path to the terminal set; found first by the backward search), so that
+``P(T > k) = a_k + b_k`` and ``E[min(T, cap)] = sum_{k<cap} (a_k + b_k)``. ``a_k`` falls geometrically; once its
+largest entry is below ``tol`` the rest of the sum is ``(cap - k) b_k`` to within ``cap tol``. One evaluation
+costs what one push from one start does and gives all ``S M`` starts: the pairs evaluation of a goal-conditioned
+policy (:mod:`robotherd.pairs`) takes one per target.
+
 Cost: one push is M sparse products per Stay factor over ``S = C(N+M-1, M-1)`` count states (S = 176,851 on the
 2x2 grid at N=100) plus vector operations; the Stay factors are built once per (N, beta) as for the optimum.
 """
@@ -36,7 +48,8 @@ from robotherd.policy import Policy
 from robotherd.tabular import count_rows
 from robotherd.task import HerdingTask
 
-__all__ = ["ExactEvaluation", "evaluate_exact", "greedy_weights", "stuck_states"]
+__all__ = ["ExactEvaluation", "StartEvaluation", "evaluate_exact", "evaluate_starts", "greedy_weights",
+           "stuck_states"]
 
 DEFAULT_TOL = 1e-15
 """Live mass below which the forward push stops (the terms left add at most ``cap * tol`` iterations)."""
@@ -70,6 +83,29 @@ class ExactEvaluation:
         return {"mean": self.mean, "success_rate": self.success_rate, "method": "exact", "cap": self.cap,
                 "trapped_states": self.trapped_states, "reachable_states": self.reachable_states,
                 "seconds": round(self.seconds, 4)}
+
+
+@dataclass(frozen=True)
+class StartEvaluation:
+    """The exact figures of a policy from every start state ``(n, l)`` (:func:`evaluate_starts`).
+
+    Attributes:
+        space: the count states ``n`` (rows).
+        means: ``(S, M)``, ``E[min(T, cap)]`` from ``(n, l)``, iterations (0 on terminal counts).
+        success: ``(S, M)``, ``P(T <= cap)`` from ``(n, l)``.
+        trapped: ``(S, M)`` bool, the states from which the policy never terminates.
+        cap: the iteration cap.
+        steps: recursion steps computed (fewer than ``cap`` when the live mass fell below ``tol``).
+        seconds: wall time, building the transitions excluded when they were given (s).
+    """
+
+    space: CompositionSpace
+    means: np.ndarray
+    success: np.ndarray
+    trapped: np.ndarray
+    cap: int
+    steps: int
+    seconds: float
 
 
 def greedy_weights(policy: Policy, task: HerdingTask, space: CompositionSpace) -> np.ndarray:
@@ -150,6 +186,65 @@ def _can_terminate(weights: np.ndarray, terminal: np.ndarray, move: np.ndarray, 
         good = new
 
 
+def _apply_policy(x: np.ndarray, weights: np.ndarray, move: np.ndarray, stay: int, transitions: StayTransitions,
+                  active) -> np.ndarray:
+    """``P_pi x`` for ``x`` over the states, ``(M, S)`` leader-major: the expectation of ``x`` after one step of the
+    policy (``weights`` as ``(M, A, S)``, :func:`greedy_weights`)."""
+    out = np.zeros_like(x)
+    m, n_actions = move.shape
+    for leader in range(m):
+        for a in range(n_actions):
+            if active[leader][a]:
+                after = transitions.apply(leader, x[leader]) if a == stay else x[move[leader, a]]
+                out[leader] += weights[leader, a] * after
+    return out
+
+
+def _prepared(policy: Policy, task: HerdingTask | None, cap, transitions: StayTransitions | None):
+    """The checked task, the transitions (built if None), the terminal counts, the greedy weights ``(M, A, S)``
+    and which actions are ever taken per leader: what both evaluations start from."""
+    task = policy.task if task is None else task
+    if task.graph != policy.task.graph or task.D != policy.task.D:
+        raise ValueError(f"the task (graph {task.graph!r}, D={task.D}) does not fit the policy's table "
+                         f"(graph {policy.task.graph!r}, D={policy.task.D})")
+    if policy.goal_conditioned:
+        raise ValueError("the policy is goal-conditioned: evaluate its table for one target (Policy.for_target)")
+    if isinstance(cap, bool) or not isinstance(cap, (int, np.integer)) or cap < 1:
+        raise ValueError(f"cap is {cap!r}; it must be an integer >= 1")
+    if transitions is None:
+        transitions = stay_transitions(CompositionSpace.build(task.n_agents, task.n_vertices), task.rates)
+    space = transitions.space
+    if space.n_agents != task.n_agents or space.n_vertices != task.n_vertices:
+        raise ValueError(f"the transitions are for N={space.n_agents}, not the task's N={task.n_agents}")
+    terminal = task.terminal_mask(space.counts)
+    weights = np.ascontiguousarray(greedy_weights(policy, task, space).transpose(1, 2, 0))  # (M, A, S)
+    return task, transitions, terminal, weights, weights.any(axis=2).tolist()
+
+
+def evaluate_starts(policy: Policy, task: HerdingTask | None = None, cap: int = 1000, tol: float = DEFAULT_TOL,
+                    transitions: StayTransitions | None = None) -> StartEvaluation:
+    """Evaluate ``policy`` exactly on ``task`` (default its own) from every start ``(n, l)`` at once (module
+    docstring); the arguments and errors are :func:`evaluate_exact`'s."""
+    start_time = time.perf_counter()
+    task, transitions, terminal, weights, active = _prepared(policy, task, cap, transitions)
+    graph = task.graph
+    trapped = ~_can_terminate(weights, terminal, graph.move, graph.stay, transitions, active)  # (M, S)
+    free = ~trapped & ~terminal[None, :]
+    alive = free.astype(np.float64)
+    caught = trapped.astype(np.float64)
+    means = np.zeros_like(alive)
+    steps = 0
+    while steps < cap and alive.max(initial=0.0) >= tol:
+        means += alive + caught
+        alive = free * _apply_policy(alive, weights, graph.move, graph.stay, transitions, active)
+        caught = trapped + free * _apply_policy(caught, weights, graph.move, graph.stay, transitions, active)
+        steps += 1
+    means += (cap - steps) * caught
+    success = 1.0 - alive - caught
+    return StartEvaluation(transitions.space, means.T.copy(), success.T.copy(), trapped.T.copy(), int(cap), steps,
+                           time.perf_counter() - start_time)
+
+
 def evaluate_exact(policy: Policy, task: HerdingTask | None = None, cap: int = 1000, tol: float = DEFAULT_TOL,
                    transitions: StayTransitions | None = None) -> ExactEvaluation:
     """Evaluate ``policy`` exactly on ``task`` (default its own) with the protocol's start and ``cap``
@@ -166,22 +261,10 @@ def evaluate_exact(policy: Policy, task: HerdingTask | None = None, cap: int = 1
         ValueError: a task that does not fit the policy, a bad cap, or transitions of another N.
     """
     start_time = time.perf_counter()
-    task = policy.task if task is None else task
-    if task.graph != policy.task.graph or task.D != policy.task.D:
-        raise ValueError(f"the task (graph {task.graph!r}, D={task.D}) does not fit the policy's table "
-                         f"(graph {policy.task.graph!r}, D={policy.task.D})")
-    if isinstance(cap, bool) or not isinstance(cap, (int, np.integer)) or cap < 1:
-        raise ValueError(f"cap is {cap!r}; it must be an integer >= 1")
-    if transitions is None:
-        transitions = stay_transitions(CompositionSpace.build(task.n_agents, task.n_vertices), task.rates)
+    task, transitions, terminal, weights, active = _prepared(policy, task, cap, transitions)
     space = transitions.space
-    if space.n_agents != task.n_agents or space.n_vertices != task.n_vertices:
-        raise ValueError(f"the transitions are for N={space.n_agents}, not the task's N={task.n_agents}")
     graph = task.graph
     m = graph.n_vertices
-    terminal = task.terminal_mask(space.counts)
-    weights = np.ascontiguousarray(greedy_weights(policy, task, space).transpose(1, 2, 0))  # (M, A, S)
-    active = weights.any(axis=2).tolist()
     transposed = [[factor.T.tocsr() for factor in factors] for factors in transitions.factors]
     p = np.zeros((m, space.size))
     start = int(space.rank(task.initial_counts))

@@ -4,13 +4,21 @@ A policy file ``NAME.npz`` (numpy's zip format, compressed, read with ``allow_pi
 
 * ``q``: float64, shape ``(rows, M, A)`` over ``(distribution, leader, action)``, the rows of
   :func:`robotherd.tabular.table_index` for the task and the training dynamics (``training["model"]``, ``dtmc`` when
-  absent) plus one for the levels outside it (see :mod:`robotherd.tabular`);
+  absent) plus one for the levels outside it (see :mod:`robotherd.tabular`); for a goal-conditioned policy
+  ``(G, rows, M, A)``, one such table per target ``g / D`` (:mod:`robotherd.goal`: ``g`` a composition of D, in
+  rank order);
 * ``metadata``: one JSON string, with ``format`` ``"robotherd-policy"``, ``format_version`` 2, ``algorithm``
   (``sarsa``, ``qlearning`` or ``value-iteration``), ``task`` (:meth:`HerdingTask.to_dict`: graph, beta, N, D, mu or
   exact, initial, target), ``training`` (alpha, gamma, epsilon schedule, episodes, max_iterations, steps, seed, ...
   for the TD algorithms; free for value iteration), ``q_shape``, ``q_sha256`` (sha256 of the table's C-order
-  little-endian float64 bytes), ``robotherd_version``, ``created`` (UTC, ISO 8601) and optional ``evaluation``
-  and ``notes``.
+  little-endian float64 bytes), ``robotherd_version``, ``created`` (UTC, ISO 8601), optional ``evaluation``
+  and ``notes``, and ``goal_conditioned`` (true for a table over every target, absent or false otherwise; the
+  task's ``target`` is then only the default one).
+
+Targets: :meth:`Policy.act` takes ``target=`` as robot counts (whole, with the same total as ``counts``), the
+form the testbed has; :meth:`Policy.for_target` takes fractions, as the command lines do. A goal-conditioned policy
+expresses the targets whose fractions are multiples of 1/D; a one-target policy only its own. Any other target is
+refused with one ``ValueError`` naming it and what is allowed.
 
 :func:`load_policy` checks all of it and raises one ``ValueError`` naming the problem. :func:`save_policy` writes
 through a temporary file and ``os.replace``, so a reader never sees half a file.
@@ -36,10 +44,11 @@ import numpy as np
 
 import robotherd
 from robotherd.files import NPZ_READ_ERRORS, atomic_savez, package_data
+from robotherd.goal import goal_levels, goal_of, goal_offset, goal_table_shape
 from robotherd.graph import from_adjacency, grid
 from robotherd.tabular import (DYNAMICS, action_options, epsilon_greedy, greedy_action, state_row, table_index,
                                table_shape)
-from robotherd.task import HerdingTask, levels
+from robotherd.task import HerdingTask, check_fractions, levels
 
 __all__ = ["POLICY_ALGORITHMS", "POLICY_DIR", "Policy", "load_policy", "policy_names", "resolve_policy",
            "save_policy", "task_from_dict"]
@@ -87,13 +96,16 @@ class Policy:
             ``metadata["training"]["model"]``, default ``dtmc``).
         mask_noops: whether Stay in a cell without followers is left out of the choices (as the policy was trained:
             ``training.mask_noops`` of the metadata, False for the paper's policies; the argument overrides it).
+        goal_conditioned: whether the table holds every target (``metadata["goal_conditioned"]``): ``q`` is then
+            ``(G, rows, M, A)`` (:mod:`robotherd.goal`) and :meth:`act` needs ``target=``.
     """
 
     def __init__(self, q: np.ndarray, task: HerdingTask, metadata: dict | None = None, path: Path | None = None,
                  mask_noops: bool | None = None):
         self.metadata = dict(metadata or {})
         model = _model(self.metadata.get("training"))
-        expected = table_shape(task, model)
+        self.goal_conditioned = bool(self.metadata.get("goal_conditioned", False))
+        expected = goal_table_shape(task) if self.goal_conditioned else table_shape(task, model)
         if q.shape != expected:
             raise ValueError(f"Q table has shape {q.shape}; the task (M={task.n_vertices}, D={task.D}, "
                              f"N={task.n_agents}, A={task.graph.n_actions}, {model}) needs {expected}")
@@ -119,7 +131,8 @@ class Policy:
 
     def row(self, counts, leader: int) -> int:
         """The table row at ``counts`` (any total N, discretized with the policy's D: :func:`robotherd.task.level`)
-        and ``leader`` (:func:`robotherd.tabular.state_row`)."""
+        and ``leader`` (:func:`robotherd.tabular.state_row`); of a goal-conditioned table, the row in goal 0's
+        block (add :func:`robotherd.goal.goal_offset`)."""
         counts = np.asarray(counts)
         m = self.task.n_vertices
         if counts.shape != (m,) or np.any(counts < 0) or np.any(counts != np.round(counts)) or counts.sum() < 1:
@@ -130,9 +143,67 @@ class Policy:
         return int(state_row(levels(counts, int(counts.sum()), index.D), leader, index.D, *index.kernel,
                              index.size))
 
-    def values(self, counts, leader: int) -> np.ndarray:
-        """The A action values at ``counts`` (any total, discretized with the policy's D) and ``leader``."""
-        return self._flat[self.row(counts, leader)]
+    def values(self, counts, leader: int, target=None) -> np.ndarray:
+        """The A action values at ``counts`` (any total, discretized with the policy's D) and ``leader``, towards
+        ``target`` (robot counts; required by a goal-conditioned policy, as for :meth:`act`)."""
+        return self._flat[self.target_row(counts, leader, target)]
+
+    def target_row(self, counts, leader: int, target=None) -> int:
+        """The row of the flat table at ``counts`` and ``leader`` towards ``target`` (robot counts, :meth:`goal`;
+        required by a goal-conditioned policy, None or its own target for a one-target policy)."""
+        if self.goal_conditioned and target is None:
+            raise ValueError("this policy is goal-conditioned: give target= (robot counts, e.g. [0, 5, 5, 0])")
+        row = self.row(counts, leader)
+        if target is None:
+            return row
+        goal = self.goal(target)
+        return row + goal_offset(goal, self.task) if self.goal_conditioned else row
+
+    def goal(self, target) -> int:
+        """The goal (:mod:`robotherd.goal`) of ``target``, robot counts (whole, >= 0, positive sum): the rank of
+        ``D * target / sum(target)``; 0 for a one-target policy asked for its own target.
+
+        Raises:
+            ValueError: a target the policy cannot express (one line naming it and what is allowed).
+        """
+        t = np.asarray(target)
+        m = self.task.n_vertices
+        if t.shape != (m,) or not np.all(np.isfinite(t)) or np.any(t < 0) or np.any(t != np.round(t)) \
+                or t.sum() < 1:
+            raise ValueError(f"target {t.tolist()} must be {m} robot counts: whole numbers >= 0 with a positive sum")
+        fractions = t / t.sum()
+        if self.goal_conditioned:
+            return goal_of(fractions, self.task.D, t)
+        self._check_own(fractions, t)
+        return 0
+
+    def _check_own(self, fractions: np.ndarray, given) -> None:
+        """Raise ``ValueError`` unless ``fractions`` (given as ``given``) are the one-target policy's target."""
+        own = self.task.target_fractions
+        if not np.allclose(fractions, own, rtol=0, atol=1e-12):
+            raise ValueError(f"target {np.asarray(given).tolist()} is not this policy's: it was trained for "
+                             f"{own.tolist()} only (a goal-conditioned policy, trained with --target any, takes "
+                             f"any target)")
+
+    def for_target(self, fractions) -> Policy:
+        """The one-target policy of this table for the target ``fractions`` (M values summing to 1, multiples of
+        1/D): ``q[goal]`` with the task's target set to them, which every one-target tool (evaluation, exact
+        evaluation, the testbed) takes. A one-target policy returns itself for its own target.
+
+        Raises:
+            ValueError: a target the policy cannot express.
+        """
+        t = check_fractions(fractions, self.task.n_vertices, "target")
+        if not self.goal_conditioned:
+            self._check_own(t, t)
+            return self
+        goal = goal_of(t, self.task.D)
+        exact = goal_levels(self.task.D, self.task.n_vertices)[goal] / self.task.D  # the multiples of 1/D exactly
+        base = self.task
+        task = HerdingTask(base.graph, base.beta, base.n_agents, base.initial, tuple(exact.tolist()), base.D,
+                           base.mu, base.exact)
+        metadata = self.metadata | {"goal_conditioned": False, "task": task.to_dict()}
+        return Policy(self.q[goal], task, metadata, self.path, self.mask_noops)
 
     def stuck_states(self, task: HerdingTask | None = None) -> int:
         """How many states ``(counts, leader)`` of the chain at the policy's N (or ``task``'s) the greedy policy
@@ -141,8 +212,11 @@ class Policy:
 
         return stuck_states(self, task)
 
-    def act(self, counts, leader: int, rng: np.random.Generator | None = None, epsilon: float = 0.0):
-        """The epsilon-greedy action at ``counts`` and ``leader``; returns ``(action, was_random)``.
+    def act(self, counts, leader: int, rng: np.random.Generator | None = None, epsilon: float = 0.0, target=None):
+        """The epsilon-greedy action at ``counts`` and ``leader`` towards ``target``; returns ``(action, was_random)``.
+
+        ``target``: robot counts (:meth:`goal`), required by a goal-conditioned policy; a one-target policy
+        takes None or its own target.
 
         The counts may sum to any N (the state is ``F_v = floor(D n_v / N + 1/2)`` with the policy's D). Only the
         actions available at the leader's vertex are candidates (the paper's ``A_v``,
@@ -157,7 +231,7 @@ class Policy:
             raise ValueError(f"epsilon is {epsilon!r}; it must be in [0, 1]")
         if epsilon > 0 and rng is None:
             raise ValueError("epsilon > 0 needs a numpy Generator rng")
-        s = self.row(counts, leader)
+        s = self.target_row(counts, leader, target)
         n = int(self._n_options[leader]) - int(self.mask_noops and np.asarray(counts)[leader] == 0)
         if rng is None:
             return int(greedy_action(self._flat, s, self._options, leader, n)), False
@@ -166,11 +240,12 @@ class Policy:
 
     def __repr__(self) -> str:
         where = f" from {str(self.path)!r}" if self.path else ""
-        return f"Policy({self.algorithm}, N={self.task.n_agents}, D={self.task.D}{where})"
+        goals = ", any target" if self.goal_conditioned else ""
+        return f"Policy({self.algorithm}, N={self.task.n_agents}, D={self.task.D}{goals}{where})"
 
 
 def save_policy(path: str | Path, q: np.ndarray, task: HerdingTask, algorithm: str, training: dict | None = None,
-                evaluation: dict | None = None, notes: str | None = None) -> Path:
+                evaluation: dict | None = None, notes: str | None = None, goal_conditioned: bool = False) -> Path:
     """Write a policy file atomically (temporary file + ``os.replace``) and return its path.
 
     Args:
@@ -183,6 +258,7 @@ def save_policy(path: str | Path, q: np.ndarray, task: HerdingTask, algorithm: s
             epsilon_decay, episodes, max_iterations, steps, seed).
         evaluation: optional evaluation figures to record.
         notes: optional free text.
+        goal_conditioned: ``q`` is a table for every target, shape :func:`robotherd.goal.goal_table_shape`.
 
     Raises:
         ValueError: an unknown algorithm, a table of the wrong shape or with non-finite values, missing training
@@ -191,7 +267,7 @@ def save_policy(path: str | Path, q: np.ndarray, task: HerdingTask, algorithm: s
     if algorithm not in POLICY_ALGORITHMS:
         raise ValueError(f"algorithm is {algorithm!r}; known: {', '.join(POLICY_ALGORITHMS)}")
     training = dict(training or {})
-    shape = table_shape(task, _model(training))
+    shape = goal_table_shape(task) if goal_conditioned else table_shape(task, _model(training))
     q = np.asarray(q, dtype=np.float64)
     if q.shape != shape:
         if q.size != int(np.prod(shape)):
@@ -218,6 +294,8 @@ def save_policy(path: str | Path, q: np.ndarray, task: HerdingTask, algorithm: s
         metadata["evaluation"] = evaluation
     if notes is not None:
         metadata["notes"] = notes
+    if goal_conditioned:
+        metadata["goal_conditioned"] = True
     text = json.dumps(metadata, sort_keys=True, allow_nan=False)
     atomic_savez(path, q=q, metadata=np.array(text))
     return Path(path)
@@ -287,7 +365,13 @@ def load_policy(name_or_path: str | Path) -> Policy:
         raise ValueError(f"{where} has no training record")
     if training.get("model", "dtmc") not in DYNAMICS:
         raise ValueError(f"{where} has training model {training.get('model')!r}; known: {', '.join(DYNAMICS)}")
-    expected = _dense_shape(task) if version == 1 else table_shape(task, _model(training))
+    goals = metadata.get("goal_conditioned", False)
+    if not isinstance(goals, bool) or (goals and version == 1):
+        raise ValueError(f"{where} has goal_conditioned {goals!r}; it must be true or false (format 2)")
+    if version == 1:
+        expected = _dense_shape(task)
+    else:
+        expected = goal_table_shape(task) if goals else table_shape(task, _model(training))
     if q.dtype != np.float64:
         raise ValueError(f"{where} has a {q.dtype} table; policies are float64")
     if q.shape != expected:

@@ -111,6 +111,7 @@ __all__ = [
     "observe_fractions",
     "random_composition",
     "recipe_config",
+    "run_chunks",
     "save_checkpoint",
     "state_index",
     "state_row",
@@ -848,11 +849,12 @@ def _train_chunk(q, rule, task, meanfield, alphas, epsilons, first, last, step_b
 
 # ---------------------------------------------------------------- training driver
 
-def new_state(task: HerdingTask, config: TrainConfig) -> TrainState:
+def new_state(task: HerdingTask, config: TrainConfig, shape: tuple[int, ...] | None = None) -> TrainState:
     """The state before the first episode: a table of :meth:`TrainConfig.initial_value` and a fresh generator
-    seeded with ``config.seed``."""
-    _check_table_size(task, config.model)
-    shape = table_shape(task, config.model)
+    seeded with ``config.seed``; ``shape`` is the table's (default :func:`table_shape` of the task and model)."""
+    if shape is None:
+        _check_table_size(task, config.model)
+        shape = table_shape(task, config.model)
     q = np.full((int(np.prod(shape[:-1])), shape[-1]), config.initial_value())
     rng = np.random.default_rng(config.seed)
     return TrainState(q, 0, 0, 0.0, np.full(config.episodes, -1, dtype=np.int64), rng.bit_generator.state)
@@ -884,9 +886,29 @@ def train(
     Raises:
         ValueError: a table too large, or a ``state`` that does not fit the task and config.
     """
-    if state is None:
-        state = new_state(task, config)
     shape = table_shape(task, config.model)
+    if task.graph.n_actions > 62:
+        raise ValueError(f"the graph has {task.graph.n_actions} actions; the trainer handles at most 62")
+    arrays = task_arrays(task, tables=config.model == "dtmc", index=table_index(task, config.model))
+    rule = LearningRule.of(config)
+    meanfield = config.model == "meanfield"
+
+    def chunk(q, alphas, epsilons, episode, last, budget, rng, lengths):
+        return _train_chunk(q, rule, arrays, meanfield, alphas, epsilons, episode, last, budget, rng, lengths)
+
+    return run_chunks(chunk, task, config, shape, progress, state, chunk_seconds, until)
+
+
+def run_chunks(chunk: Callable, task: HerdingTask, config: TrainConfig, shape: tuple[int, ...],
+               progress: Callable[[TrainProgress], bool | None] | None = None, state: TrainState | None = None,
+               chunk_seconds: float = 0.1, until: int | None = None) -> TrainResult:
+    """The driver of :func:`train` (and of :func:`robotherd.goal.train_goals`): run the compiled
+    ``chunk(q, alphas, epsilons, first, last, step_budget, rng, lengths) -> (next_episode, steps)`` over the episodes
+    from ``state`` (default :func:`new_state` with a table of ``shape``), about ``chunk_seconds`` a call, calling
+    ``progress`` between calls (see :func:`train` for the arguments), and return the result with the optimistic
+    table's untried entries written at :meth:`TrainConfig.untried_value`."""
+    if state is None:
+        state = new_state(task, config, shape)
     n_rows = int(np.prod(shape[:-1]))
     if state.q.shape != (n_rows, shape[-1]) or state.lengths.shape != (config.episodes,) \
             or not 0 <= state.episode <= config.episodes:
@@ -898,20 +920,14 @@ def train(
     rng = np.random.default_rng()
     rng.bit_generator.state = state.rng_state
     epsilons = config.epsilons()
-    if task.graph.n_actions > 62:
-        raise ValueError(f"the graph has {task.graph.n_actions} actions; the trainer handles at most 62")
-    arrays = task_arrays(task, tables=config.model == "dtmc", index=table_index(task, config.model))
-    rule = LearningRule.of(config)
     alphas = config.alphas()
-    meanfield = config.model == "meanfield"
     episode, steps, seconds = state.episode, state.steps, state.seconds
     last = config.episodes if until is None else max(min(int(until), config.episodes), episode)
     budget = 50_000
     finished = episode >= last
     while not finished:
         start = time.perf_counter()
-        episode, done = _train_chunk(q, rule, arrays, meanfield, alphas, epsilons, episode, last, budget, rng,
-                                     lengths)
+        episode, done = chunk(q, alphas, epsilons, episode, last, budget, rng, lengths)
         elapsed = time.perf_counter() - start
         steps += int(done)
         seconds += elapsed
@@ -942,10 +958,13 @@ def checkpoint_path(out: str | Path) -> Path:
     return out.with_name(stem + ".checkpoint.npz")
 
 
-def save_checkpoint(path: str | Path, state: TrainState, task: HerdingTask, config: TrainConfig) -> None:
-    """Write ``state`` with the task and config it belongs to (atomically)."""
+def save_checkpoint(path: str | Path, state: TrainState, task: HerdingTask, config: TrainConfig,
+                    goal_conditioned: bool = False) -> None:
+    """Write ``state`` with the task and config it belongs to (atomically); ``goal_conditioned``: a run of
+    :func:`robotherd.goal.train_goals` (``--target any``)."""
     meta = {
         "format": _CHECKPOINT_FORMAT,
+        "goal_conditioned": bool(goal_conditioned),
         "task": task.to_dict(),
         "config": config.to_dict(),
         "episode": int(state.episode),
@@ -956,8 +975,10 @@ def save_checkpoint(path: str | Path, state: TrainState, task: HerdingTask, conf
     atomic_savez(path, q=state.q, lengths=state.lengths, metadata=np.array(json.dumps(meta)))
 
 
-def load_checkpoint(path: str | Path, task: HerdingTask, config: TrainConfig) -> TrainState:
-    """Read a checkpoint and check that it was made for the same ``task`` and ``config``.
+def load_checkpoint(path: str | Path, task: HerdingTask, config: TrainConfig,
+                    goal_conditioned: bool = False) -> TrainState:
+    """Read a checkpoint and check that it was made for the same ``task`` and ``config`` (and by goal-conditioned
+    training exactly when ``goal_conditioned``).
 
     Raises:
         ValueError: a missing or unreadable file, or a task or config that differs (naming the first field).
@@ -974,6 +995,11 @@ def load_checkpoint(path: str | Path, task: HerdingTask, config: TrainConfig) ->
         raise ValueError(f"checkpoint {str(path)!r} is unreadable ({type(error).__name__}: {error})") from None
     if not isinstance(meta, dict) or meta.get("format") != _CHECKPOINT_FORMAT:
         raise ValueError(f"{str(path)!r} is not a robotherd training checkpoint")
+    if bool(meta.get("goal_conditioned", False)) != bool(goal_conditioned):
+        made, now = ("for any target", "for one target") if goal_conditioned is False else \
+            ("for one target", "for any target")
+        raise ValueError(f"checkpoint {str(path)!r} was made by training {made}, not {now}; resume with the same "
+                         f"--target")
     if isinstance(meta.get("config"), dict):
         for key, value in TrainConfig().to_dict().items():  # checkpoints from before an option: its default
             meta["config"].setdefault(key, value)

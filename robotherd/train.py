@@ -12,6 +12,12 @@ episodes, TD steps, training seconds, mean iterations, success rate; ``--plot`` 
 optimum (:mod:`robotherd.optimal`) as a line for N <= 30 (where it takes seconds). The curve does not change the
 trained table.
 
+``--target any`` trains one goal-conditioned table for every target the discretization expresses (fractions in
+multiples of 1/D; :mod:`robotherd.goal`: Q-learning with all-goals updates, episodes from uniformly random starts
+and targets, so ``--random-starts`` defaults to 1 there); the policy file records ``goal_conditioned`` and
+``python -m robotherd.evaluate --pairs`` measures it. It needs ``--algo qlearning`` and the time reward
+(``--recipe robotherd``); ``--curve`` is for one target.
+
 ``--model meanfield`` trains on the deterministic mean-field model instead of the DTMC (the policy file records
 ``model`` in its training settings); the policy is still for the count-based chain and evaluates on it.
 
@@ -35,6 +41,7 @@ from pathlib import Path
 
 from robotherd import cli, files
 from robotherd.curve import curve_png, curve_point, write_curve
+from robotherd.goal import check_goal_training, default_target, goal_table_shape, train_goals
 from robotherd.graph import grid
 from robotherd.policy import save_policy
 from robotherd.tabular import (ALGORITHMS, DECAYS, DYNAMICS, INITIAL_VALUES, RECIPES, REWARDS, TrainProgress,
@@ -82,8 +89,9 @@ def _parser() -> cli.ArgumentParser:
     p.add_argument("--grid", type=cli.grid_shape, default=(2, 2), metavar="ROWSxCOLS", help="the grid graph")
     p.add_argument("--initial", type=cli.fraction_list, default=list(PAPER_INITIAL), metavar="F0,F1,...",
                    help="start fractions per vertex (whole at N)")
-    p.add_argument("--target", type=cli.fraction_list, default=list(PAPER_TARGET), metavar="T0,T1,...",
-                   help="target fractions per vertex")
+    p.add_argument("--target", type=_target, default=list(PAPER_TARGET), metavar="T0,T1,...|any",
+                   help="target fractions per vertex, or any: one goal-conditioned table for every target in "
+                        "multiples of 1/D (Q-learning with all-goals updates)")
     p.add_argument("--episodes", type=cli.positive_int, help=f"training episodes {_both('episodes')}")
     p.add_argument("--max-iterations", type=cli.positive_int,
                    help=f"iterations per episode at most {_both('max_iterations')}")
@@ -123,20 +131,36 @@ def _parser() -> cli.ArgumentParser:
     return p
 
 
+def _target(text: str) -> list[float] | str:
+    """``any`` or a list of fractions (:func:`robotherd.cli.fraction_list`)."""
+    return "any" if text.strip().lower() == "any" else cli.fraction_list(text)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    task = HerdingTask(grid(*args.grid), args.beta, args.agents, tuple(args.initial), tuple(args.target), args.D,
-                       args.mu, args.exact)
+    goals = args.target == "any"
+    task = HerdingTask(grid(*args.grid), args.beta, args.agents, tuple(args.initial),
+                       default_target(args.grid[0] * args.grid[1], args.agents) if goals else tuple(args.target),
+                       args.D, args.mu, args.exact)
     given = {name: getattr(args, name) for name in _TUNABLE if getattr(args, name) is not None}
+    if goals:
+        given.setdefault("random_starts", 1.0)
     config = recipe_config(args.recipe, algo=args.algo, seed=args.seed, model=args.model, **given)
     if args.plot and args.curve is None:
         raise ValueError("--plot draws the learning curve: give --curve FILE.csv too")
+    if goals and args.curve is not None:
+        raise ValueError("--curve follows one target; with --target any measure the policy with "
+                         "python -m robotherd.evaluate --pairs")
+    trainer = train_goals if goals else train
     files.check_output(args.out, "--out", (".npz",))
     if args.curve is not None:
         files.check_output(args.curve, "--curve", (".csv",))
     checkpoint = checkpoint_path(args.out)
     # the table is checked against its size limit and made before the progress bar shows
-    state = load_checkpoint(checkpoint, task, config) if args.resume else new_state(task, config)
+    if goals:  # refused settings exit before anything is made
+        check_goal_training(task, config)
+    shape = goal_table_shape(task) if goals else None
+    state = load_checkpoint(checkpoint, task, config, goals) if args.resume else new_state(task, config, shape)
     # The handlers are in place before the bar shows: once "episode" is on stderr, a signal is a clean stop.
     with cli.deferred_interrupts() as received, cli.progress(config.episodes, "episode", config.algo, args.quiet,
                                                              state.episode) as bar:
@@ -147,7 +171,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return received() is not None
 
         if args.curve is None:
-            result = train(task, config, progress=progress, state=state)
+            result = trainer(task, config, progress=progress, state=state)
         else:
             every = args.curve_every or max(1, config.episodes // 20)
             points = []
@@ -163,7 +187,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         bar.close()
 
         def keep_checkpoint(why: str) -> str:
-            kept = files.write_kept(checkpoint, lambda path: save_checkpoint(path, result.state, task, config),
+            kept = files.write_kept(checkpoint,
+                                    lambda path: save_checkpoint(path, result.state, task, config, goals),
                                     "the checkpoint")  # raises WriteFailed, naming where, if it cannot
             return f"{why}; checkpoint {kept}; rerun with --resume to continue"
 
@@ -179,7 +204,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "mean_length_last_100": float(result.lengths[-100:].mean()),
         }
         try:
-            save_policy(args.out, result.q, task, config.algo, training)
+            save_policy(args.out, result.q, task, config.algo, training, goal_conditioned=goals)
         except OSError as error:
             raise files.WriteFailed(keep_checkpoint(f"cannot write {str(args.out)!r} ({error.strerror or error}); "
                                                     f"the trained table is kept")) from None

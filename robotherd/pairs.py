@@ -1,0 +1,164 @@
+"""A goal-conditioned policy over start/target pairs, against the optimum of each target.
+
+A *pair* is a start, the counts ``n`` (a composition of N), and a goal ``g`` (:mod:`robotherd.goal`: the target
+``g / D``), with ``n`` not already in ``g``'s terminal set. Its figures are those of the paper's test protocol from
+``n`` (the leader uniform over the vertices, greedy actions, the cap): the policy's ``E[min(T, cap)]`` and
+``P(T <= cap)``, the optimum's expected iterations ``V*`` (:func:`robotherd.optimal.solve` for that target, the
+leader uniform too) and their ratio.
+
+Pairs: ``"all"`` is every goal with every start that does not meet it (286 x 285 on the 2x2 grid at N = D = 10);
+an integer K draws K pairs with a seeded generator, each a goal uniform among the G and a start uniform among the
+compositions of N that do not meet it (without replacement, so K is at most the number of pairs).
+
+Methods: ``exact`` evaluates the policy for each goal once, from every start at once
+(:func:`robotherd.exact.evaluate_starts`); ``montecarlo`` runs ``runs`` test runs from each pair's start
+(:func:`robotherd.evaluate.evaluate`, seed ``seed + i`` for the i-th pair). The optimum is exact either way, one
+solve per goal.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from robotherd.evaluate import evaluate
+from robotherd.exact import evaluate_starts
+from robotherd.goal import goal_levels, n_goals
+from robotherd.optimal import CompositionSpace, solve, stay_transitions
+from robotherd.policy import Policy
+from robotherd.task import HerdingTask
+
+__all__ = ["QUANTILES", "PairsEvaluation", "evaluate_pairs", "pair_task", "sample_pairs"]
+
+QUANTILES = (0.0, 0.1, 0.5, 0.9, 0.99, 1.0)
+"""The quantiles of the ratio a summary reports (numpy's linear interpolation)."""
+METHODS = ("exact", "montecarlo")
+
+
+@dataclass(frozen=True)
+class PairsEvaluation:
+    """The figures of every pair evaluated.
+
+    Attributes:
+        starts: ``(P, M)`` int64, each pair's start counts.
+        goals: ``(P,)`` int64, each pair's goal (its target is ``goal_levels(D, M)[goal] / D``).
+        means: ``(P,)``, the policy's mean iterations (``E[min(T, cap)]``, or the runs' mean).
+        success: ``(P,)``, ``P(T <= cap)`` (or the runs' success rate).
+        optima: ``(P,)``, the optimum's expected iterations.
+        method: ``exact`` or ``montecarlo``.
+        cap: iterations per run at most.
+        seconds: wall time (s).
+    """
+
+    starts: np.ndarray
+    goals: np.ndarray
+    means: np.ndarray
+    success: np.ndarray
+    optima: np.ndarray
+    method: str
+    cap: int
+    seconds: float
+
+    @property
+    def ratios(self) -> np.ndarray:
+        """``means / optima`` per pair."""
+        return self.means / self.optima
+
+    def summary(self, D: int) -> dict:
+        """A JSON-ready summary: pairs, goals, mean and quantiles of the ratio, the worst pair, the least success."""
+        ratios = self.ratios
+        worst = int(np.argmax(ratios))
+        levels = goal_levels(D, self.starts.shape[1])
+        return {
+            "pairs": int(ratios.size), "targets": int(np.unique(self.goals).size), "method": self.method,
+            "cap": self.cap, "mean_ratio": float(ratios.mean()),
+            "quantiles": {f"{q:g}": float(np.quantile(ratios, q)) for q in QUANTILES},
+            "worst": {"ratio": float(ratios[worst]), "initial": self.starts[worst].tolist(),
+                      "target": (levels[self.goals[worst]] / D).tolist(), "mean": float(self.means[worst]),
+                      "optimum": float(self.optima[worst])},
+            "min_success": float(self.success.min()), "mean_iterations": float(self.means.mean()),
+            "mean_optimum": float(self.optima.mean()), "seconds": round(self.seconds, 3),
+        }
+
+
+def pair_task(task: HerdingTask, goal: int, initial_counts=None) -> HerdingTask:
+    """``task`` with goal ``goal``'s target, from ``initial_counts`` (default its own start)."""
+    target = goal_levels(task.D, task.n_vertices)[goal] / task.D
+    initial = task.initial if initial_counts is None else tuple(np.asarray(initial_counts) / task.n_agents)
+    return HerdingTask(task.graph, task.beta, task.n_agents, initial, tuple(target.tolist()), task.D, task.mu,
+                       task.exact)
+
+
+def _meets(task: HerdingTask, space: CompositionSpace, goal: int) -> np.ndarray:
+    """``(S,)`` bool: the starts already in ``goal``'s terminal set."""
+    return pair_task(task, goal).terminal_mask(space.counts)
+
+
+def sample_pairs(task: HerdingTask, pairs: int | str, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``(start ranks, goals)`` of the pairs (module docstring): ``"all"`` or K drawn with ``seed``; sorted by goal.
+
+    Raises:
+        ValueError: a K that is not a positive integer or exceeds the number of pairs.
+    """
+    space = CompositionSpace.build(task.n_agents, task.n_vertices)
+    g_count = n_goals(task.D, task.n_vertices)
+    met = np.array([_meets(task, space, g) for g in range(g_count)])  # (G, S)
+    if pairs == "all":
+        goals, starts = np.nonzero(~met)
+        return starts.astype(np.int64), goals.astype(np.int64)
+    total = int((~met).sum())
+    if isinstance(pairs, bool) or not isinstance(pairs, (int, np.integer)) or not 1 <= pairs <= total:
+        raise ValueError(f"pairs is {pairs!r}; it must be 'all' or an integer in 1..{total} (the pairs of N="
+                         f"{task.n_agents}, D={task.D})")
+    rng = np.random.default_rng(seed)
+    chosen: set[tuple[int, int]] = set()
+    while len(chosen) < pairs:
+        goal = int(rng.integers(g_count))
+        free = np.flatnonzero(~met[goal])
+        chosen.add((goal, int(free[rng.integers(free.size)])))
+    goals, starts = np.array(sorted(chosen), dtype=np.int64).T
+    return starts, goals
+
+
+def evaluate_pairs(policy: Policy, pairs: int | str = "all", seed: int = 0, method: str = "exact", cap: int = 1000,
+                   runs: int = 1000, progress: Callable[[int], object] | None = None) -> PairsEvaluation:
+    """Evaluate a goal-conditioned ``policy`` on its own task's N, beta and terminal rule over ``pairs``
+    (module docstring); ``progress`` is called with the number of goals just done.
+
+    Raises:
+        ValueError: a policy that is not goal-conditioned, an unknown method, bad pairs.
+    """
+    if not policy.goal_conditioned:
+        raise ValueError("--pairs evaluates a goal-conditioned policy (trained with --target any); this one has "
+                         "one target: evaluate it with --initial and its own target")
+    if method not in METHODS:
+        raise ValueError(f"method is {method!r}; choose one of {', '.join(METHODS)}")
+    start_time = time.perf_counter()
+    task = policy.task
+    start_ranks, goals = sample_pairs(task, pairs, seed)
+    space = CompositionSpace.build(task.n_agents, task.n_vertices)
+    transitions = stay_transitions(space, task.rates) if method == "exact" else None
+    means = np.empty(goals.size)
+    success = np.empty(goals.size)
+    optima = np.empty(goals.size)
+    for goal in np.unique(goals):
+        at = np.flatnonzero(goals == goal)
+        goal_task = pair_task(task, goal)
+        one = policy.for_target(goal_task.target_fractions)
+        optima[at] = solve(goal_task).values[start_ranks[at]].mean(axis=1)
+        if method == "exact":
+            figures = evaluate_starts(one, goal_task, cap=cap, transitions=transitions)
+            means[at] = figures.means[start_ranks[at]].mean(axis=1)
+            success[at] = figures.success[start_ranks[at]].mean(axis=1)
+        else:
+            for i in at:
+                result = evaluate(one, pair_task(task, goal, space.counts[start_ranks[i]]), runs=runs,
+                                  max_iterations=cap, seed=seed + int(i))
+                means[i], success[i] = result.mean, result.success_rate
+        if progress is not None:
+            progress(1)
+    return PairsEvaluation(space.counts[start_ranks].copy(), goals, means, success, optima, method, int(cap),
+                           time.perf_counter() - start_time)

@@ -1,0 +1,151 @@
+"""Goal-conditioned training (all-goals Q-learning), its policy files, targets, and the pairs evaluation."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from robotherd.exact import evaluate_exact, evaluate_starts
+from robotherd.goal import goal_counts, goal_levels, goal_of, goal_table_shape, n_goals, train_goals
+from robotherd.pairs import evaluate_pairs, sample_pairs
+from robotherd.policy import load_policy, save_policy
+from robotherd.tabular import recipe_config
+from robotherd.task import HerdingTask
+
+SMALL = HerdingTask(n_agents=4, beta=0.2, D=4, exact=True, initial=(1, 0, 0, 0), target=(0.25, 0.25, 0.25, 0.25))
+CONFIG = recipe_config("robotherd", algo="qlearning", episodes=4000, max_iterations=100, epsilon=1.0,
+                       epsilon_decay="none", random_starts=1.0, seed=0)
+
+
+@pytest.fixture(scope="module")
+def trained():
+    return train_goals(SMALL, CONFIG)
+
+
+@pytest.fixture(scope="module")
+def policy(trained, tmp_path_factory):
+    path = tmp_path_factory.mktemp("goal") / "any.npz"
+    save_policy(path, trained.q, SMALL, "qlearning", CONFIG.to_dict() | {"steps": trained.steps},
+                goal_conditioned=True)
+    return load_policy(path)
+
+
+def test_goals_are_the_compositions_of_D():
+    levels = goal_levels(4, 4)
+    assert levels.shape == (n_goals(4, 4), 4) == (35, 4) and np.all(levels.sum(axis=1) == 4)
+    assert [goal_of(row / 4, 4) for row in levels] == list(range(35))
+    assert np.array_equal(goal_counts(HerdingTask(n_agents=8, D=4, exact=True, initial=(1, 0, 0, 0), target=(0.25,) * 4)), levels * 2)
+    with pytest.raises(ValueError, match=r"multiple of 1/4"):
+        goal_of((0.3, 0.2, 0.25, 0.25), 4)
+    with pytest.raises(ValueError, match="N a multiple of D"):
+        goal_counts(HerdingTask(n_agents=10, D=4, exact=True))
+
+
+def test_every_pair_is_reached_near_the_optimum(policy):
+    result = evaluate_pairs(policy, "all")
+    assert result.goals.size == 35 * 34  # every start that is not the target, for every target
+    summary = result.summary(SMALL.D)
+    assert summary["mean_ratio"] < 1.02 and summary["quantiles"]["1"] < 1.25, summary
+    assert summary["min_success"] > 1 - 1e-9
+
+
+def test_resumed_training_gives_the_same_table(trained):
+    first = train_goals(SMALL, CONFIG, until=1234)
+    assert not first.finished
+    rest = train_goals(SMALL, CONFIG, state=first.state)
+    assert rest.finished and np.array_equal(rest.q, trained.q) and rest.steps == trained.steps
+
+
+def test_settings_it_refuses():
+    for config, word in ((recipe_config("robotherd", algo="sarsa"), "qlearning"),
+                         (recipe_config("paper", algo="qlearning"), "time reward"),
+                         (recipe_config("robotherd", algo="qlearning", model="meanfield"), "count chain")):
+        with pytest.raises(ValueError, match=word):
+            train_goals(SMALL, config)
+
+
+def test_the_file_records_it_and_act_takes_robot_counts(policy):
+    assert policy.goal_conditioned and policy.q.shape == goal_table_shape(SMALL)
+    assert policy.metadata["goal_conditioned"] is True
+    target = [0, 2, 2, 0]
+    goal = goal_of(np.array(target) / 4, 4)
+    values = policy.values([4, 0, 0, 0], 1, target=target)
+    assert np.array_equal(values, policy.q[goal, policy.row([4, 0, 0, 0], 1) // 4, 1])
+    action, _ = policy.act([4, 0, 0, 0], 1, target=target)
+    assert action == policy.for_target([0, 0.5, 0.5, 0]).act([4, 0, 0, 0], 1)[0]
+    with pytest.raises(ValueError, match="goal-conditioned: give target="):
+        policy.act([4, 0, 0, 0], 1)
+    with pytest.raises(ValueError, match=r"target \[0, 1, 2, 0\] is not one .* multiple of 1/4"):
+        policy.act([4, 0, 0, 0], 1, target=[0, 1, 2, 0])
+    with pytest.raises(ValueError, match="robot counts"):
+        policy.act([4, 0, 0, 0], 1, target=[0, 0.5, 0.5, 0])
+
+
+def test_a_one_target_policy_refuses_other_targets(policy):
+    one = policy.for_target([0.25] * 4)
+    assert not one.goal_conditioned and one.for_target([0.25] * 4) is one
+    assert one.act([4, 0, 0, 0], 0, target=[1, 1, 1, 1]) == one.act([4, 0, 0, 0], 0)
+    with pytest.raises(ValueError, match="not this policy's"):
+        one.act([4, 0, 0, 0], 0, target=[0, 2, 2, 0])
+    with pytest.raises(ValueError, match="goal-conditioned policy"):
+        evaluate_pairs(one)
+
+
+def test_a_file_with_the_wrong_table_is_refused(policy, tmp_path):
+    with np.load(policy.path) as data:
+        meta = json.loads(str(data["metadata"]))
+    meta["goal_conditioned"] = False
+    np.savez(tmp_path / "bad.npz", q=policy.q, metadata=np.array(json.dumps(meta)))
+    with pytest.raises(ValueError, match="has a table of shape"):
+        load_policy(tmp_path / "bad.npz")
+
+
+def test_all_starts_at_once_match_the_forward_push(policy):
+    one = policy.for_target([0, 0.5, 0.5, 0])
+    every = evaluate_starts(one)
+    forward = evaluate_exact(one)
+    start = int(every.space.rank(one.task.initial_counts))
+    assert every.means[start].mean() == pytest.approx(forward.mean, rel=1e-12)
+    assert every.success[start].mean() == pytest.approx(forward.success_rate, abs=1e-12)
+
+
+def test_sampled_pairs_are_seeded_distinct_and_not_at_their_target():
+    starts, goals = sample_pairs(SMALL, 50, seed=3)
+    again = sample_pairs(SMALL, 50, seed=3)
+    assert np.array_equal(starts, again[0]) and np.array_equal(goals, again[1])
+    assert len(set(zip(starts.tolist(), goals.tolist()))) == 50
+    counts = goal_levels(4, 4)  # at N = D the start of rank r is the goal of rank r
+    assert not np.any(starts == goals) and counts.shape[0] == 35
+    with pytest.raises(ValueError, match=r"1\.\.1190"):
+        sample_pairs(SMALL, 2000)
+
+
+def _run(module, *args):
+    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=120)
+
+
+def test_command_lines(policy, tmp_path):
+    done = _run("robotherd.evaluate", "--policy", str(policy.path), "--pairs", "30", "--seed", "1", "--json")
+    assert done.returncode == 0, done.stderr
+    figures = json.loads(done.stdout.strip().splitlines()[-1])
+    assert figures["pairs"] == 30 and figures["method"] == "exact" and figures["mean_ratio"] < 1.05
+    done = _run("robotherd.evaluate", "--policy", str(policy.path), "--initial", "1,0,0,0", "--target",
+                "0,0.5,0.5,0", "--method", "exact", "--optimum", "--json")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout.strip().splitlines()[-1])["ratio"] < 1.05
+    for args, word in (([], "give --target"), (["--target", "0,0.3,0.7,0"], "multiple of 1/4"),
+                       (["--pairs", "3", "--agents", "8"], "leave out --agents")):
+        done = _run("robotherd.evaluate", "--policy", str(policy.path), *args)
+        assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1 and word in done.stderr
+    done = _run("robotherd.evaluate", "--policy", "sarsa", "--pairs", "3")
+    assert done.returncode == 2 and "goal-conditioned" in done.stderr
+    out = tmp_path / "any.npz"
+    common = ["--recipe", "robotherd", "--agents", "4", "--D", "4", "--exact", "--initial", "1,0,0,0",
+              "--target", "any", "--episodes", "300", "--quiet", "--out", str(out)]
+    done = _run("robotherd.train", "--algo", "sarsa", *common)
+    assert done.returncode == 2 and "--algo qlearning" in done.stderr
+    done = _run("robotherd.train", "--algo", "qlearning", *common)
+    assert done.returncode == 0, done.stderr
+    assert load_policy(out).goal_conditioned
