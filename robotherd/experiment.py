@@ -3,9 +3,13 @@
     python -m robotherd.experiment --policy sarsa
     python -m robotherd.experiment --policy grid-3x3 --grid 3x3 --robots 12 --no-video
     python -m robotherd.experiment --policy P --robots 20 --arena 4.8x3.0
+    python -m robotherd.experiment --policy any-target --initial 10,0,0,0 --target 0,5,5,0
 
 The grid, the number of robots, the start and the target are the policy's task unless given (``--grid`` and
-``--robots`` must then match the policy's; ``--initial`` may be any start with the policy's N). Every cell must
+``--robots`` must then match the policy's; ``--initial`` may be any start with the policy's N). ``--target`` (robot
+counts, as ``--initial``) may be any target a goal-conditioned policy can express, which the supervisor passes to
+the policy at every iteration; a policy trained for one target takes only that one (another is refused, exit
+status 2: it would herd to its own target and never stop). Every cell must
 hold the whole fleet (the herding can gather it in one cell), so the fleet is refused, naming the most that fits,
 when the goal slots of a cell of the ``--arena`` (default the Robotarium's 3.2 x 2.0 m) cannot take it.
 
@@ -29,6 +33,7 @@ from tqdm import tqdm
 from robotherd import cli, files
 from robotherd.arena import DEFAULT_SIZE, ArenaGrid
 from robotherd.policy import load_policy
+from robotherd.task import FRACTION_TOLERANCE
 
 __all__ = ["main"]
 
@@ -80,6 +85,10 @@ def experiment_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--initial", type=_counts, default=None,
                         help="robots per cell at the start, cells row-major from the top left (default: the "
                              "policy's initial distribution, e.g. 4,1,1,4)")
+    parser.add_argument("--target", type=_counts, default=None,
+                        help="robots per cell to herd to, cells row-major from the top left, e.g. 0,5,5,0 (default: "
+                             "the policy's target); any a goal-conditioned policy expresses, else only the policy's "
+                             "own")
     parser.add_argument("--arena", type=_arena_size, default=DEFAULT_SIZE, metavar="WxH",
                         help="arena width x height in metres, centred on the origin (default 3.2x2.0, the "
                              "Robotarium's)")
@@ -150,9 +159,43 @@ class _Filming:
             self.failed = error
 
 
+def _check_counts(option: str, text_counts, grid: ArenaGrid, n: int, policy_name: str) -> np.ndarray:
+    """``--initial`` / ``--target`` as an array of robot counts, one per cell, >= 0, summing to the policy's N."""
+    counts = np.array(text_counts)
+    text = ",".join(map(str, counts.tolist()))
+    shape = grid.rows, grid.cols
+    if counts.shape != (grid.n_cells,) or np.any(counts < 0):
+        raise ValueError(f"{option} {text}: give {grid.n_cells} robot counts >= 0, one per cell of the "
+                         f"{shape[0]}x{shape[1]} grid")
+    if counts.sum() != n:
+        raise ValueError(f"{option} {text} places N={int(counts.sum())} robots; policy {policy_name!r} is for N={n}")
+    return counts
+
+
+def _check_target(args: argparse.Namespace, policy, grid: ArenaGrid) -> np.ndarray:
+    """``--target`` as robot counts (checked as ``--initial``) that the policy can herd to: any target a
+    goal-conditioned policy expresses; for a policy of one target only that target."""
+    task = policy.task
+    n = task.n_agents
+    target = _check_counts("--target", args.target, grid, n, args.policy)
+    text = ",".join(map(str, target.tolist()))
+    if policy.goal_conditioned:
+        try:
+            policy.goal(target)
+        except ValueError as error:
+            raise ValueError(f"--target {text}: {error}") from None
+    elif not np.allclose(target / n, task.target_fractions, rtol=0, atol=FRACTION_TOLERANCE):
+        own = task.target_fractions * n
+        own_text = ",".join(f"{x:g}" for x in np.round(own, 6))
+        raise ValueError(f"--target {text}: policy {args.policy!r} is trained for the one target {own_text} (it is "
+                         f"not goal-conditioned and herds only there); leave --target out or use a goal-conditioned "
+                         f"policy such as any-target")
+    return target
+
+
 def check_experiment(args: argparse.Namespace):
-    """``(policy, initial counts, ArenaGrid)`` of the parsed experiment options, checked (bad values: ValueError
-    with one line) without importing MuJoCo (the video's GL backend must be chosen first)."""
+    """``(policy, initial counts, target counts, ArenaGrid)`` of the parsed experiment options, checked (bad values:
+    ValueError with one line) without importing MuJoCo (the video's GL backend must be chosen first)."""
     if args.max_iterations > MAX_ITERATIONS:
         raise ValueError(f"--max-iterations {args.max_iterations} is over the limit of {MAX_ITERATIONS} (the run "
                          f"keeps every iteration's record)")
@@ -172,16 +215,11 @@ def check_experiment(args: argparse.Namespace):
         raise ValueError(f"--robots {args.robots}: policy {args.policy!r} is for N={n} robots")
     grid = ArenaGrid(shape[0], shape[1], *args.arena)
     grid.check_fleet(n)
-    initial = task.initial_counts if args.initial is None else np.array(args.initial)
-    text = ",".join(map(str, initial.tolist()))
-    if initial.shape != (grid.n_cells,) or np.any(initial < 0):
-        raise ValueError(f"--initial {text}: give {grid.n_cells} robot counts >= 0, one per cell of the "
-                         f"{shape[0]}x{shape[1]} grid")
-    if initial.sum() != n:
-        raise ValueError(f"--initial {text} places N={int(initial.sum())} robots; policy {args.policy!r} is for "
-                         f"N={n}")
+    initial = task.initial_counts if args.initial is None else _check_counts("--initial", args.initial, grid, n,
+                                                                             args.policy)
+    target = None if args.target is None else _check_target(args, policy, grid)
     task.graph.rates(args.beta)  # a bad beta is reported before anything starts
-    return policy, initial, grid
+    return policy, initial, target, grid
 
 
 def build_supervisor(args: argparse.Namespace, checked=None):
@@ -189,10 +227,10 @@ def build_supervisor(args: argparse.Namespace, checked=None):
     :func:`check_experiment` returned for them, else it is called)."""
     from robotherd.supervisor import Supervisor, SupervisorConfig
 
-    policy, initial, grid = checked if checked is not None else check_experiment(args)
+    policy, initial, target, grid = checked if checked is not None else check_experiment(args)
     config = SupervisorConfig(beta=args.beta, epsilon=args.epsilon, max_iterations=args.max_iterations,
                               seed=args.seed, mu=args.mu)
-    return Supervisor(policy, initial, config, grid)
+    return Supervisor(policy, initial, config, grid, target=target)
 
 
 def _check_video_length(args) -> None:
@@ -232,9 +270,10 @@ def main(argv=None) -> int:
     supervisor = build_supervisor(args, checked)
     cli.check_task(PROG, checked[0], supervisor.task, args.strict)
     task, policy, initial = supervisor.task, supervisor.policy, checked[1]
-    print(f"policy {policy!r}; {task.n_agents} robots from {initial.tolist()} to "
-          f"{(task.target_counts.tolist() if task.target_counts is not None else f'MSE < {task.mu}')}, "
-          f"beta {args.beta}, seed {args.seed}")
+    goal = (task.target_counts.tolist() if task.target_counts is not None
+            else f"MSE < {task.mu} to {np.round(task.target_fractions * task.n_agents, 6).tolist()}")
+    print(f"policy {policy!r}; {task.n_agents} robots from {initial.tolist()} to {goal}, beta {args.beta}, "
+          f"seed {args.seed}")
 
     def report(record) -> None:
         flag = " (epsilon)" if record.random else ""
@@ -263,6 +302,9 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - start
     summary = {
         "reached": result.reached,
+        "initial_counts": result.initial_counts,
+        "target": task.target_counts.tolist() if task.target_counts is not None else task.target_fractions.tolist(),
+        "stop_rule": task.rule(),
         "iterations": result.iterations,
         "final_counts": result.final_counts,
         "final_poses": result.final_poses,

@@ -33,7 +33,7 @@ from scipy.optimize import linear_sum_assignment
 
 from robotherd.arena import ArenaGrid
 from robotherd.policy import Policy
-from robotherd.task import HerdingTask
+from robotherd.task import HerdingTask, whole_at
 from robotherd.testbed import CONTROL_PERIOD, DriveReport, Testbed
 
 __all__ = ["IterationRecord", "RunResult", "Status", "Supervisor", "SupervisorConfig"]
@@ -144,10 +144,12 @@ class Supervisor:
         config: the experiment's settings.
         grid: the arena and its cells (default: the 2x2 grid of the 3.2 m x 2.0 m arena); every cell must have a
             slot for each robot (ValueError naming the capacity otherwise).
+        target: robots per cell to herd to (default: the policy's target); a goal-conditioned policy is given it at
+            every iteration (``Policy.act(..., target=)``), any other herds to its own.
     """
 
     def __init__(self, policy: Policy, initial_counts, config: SupervisorConfig = SupervisorConfig(),
-                 grid: ArenaGrid = ArenaGrid()):
+                 grid: ArenaGrid = ArenaGrid(), target=None):
         if policy.task.graph != grid.graph():
             raise ValueError(f"policy is for graph {policy.task.graph!r}; the testbed's cells form "
                              f"{grid.graph()!r}")
@@ -161,10 +163,18 @@ class Supervisor:
         if not isinstance(config.max_iterations, int) or config.max_iterations < 1:
             raise ValueError(f"max_iterations is {config.max_iterations!r}; it must be an integer >= 1")
         base = policy.task
-        # The task of the robots: N robots, the policy's target, D and graph; beta and the stop rule are ours.
-        self.task = HerdingTask(base.graph, config.beta, n, tuple(counts / n), tuple(base.target_fractions),
+        fractions = base.target_fractions if target is None else np.asarray(target) / n
+        # The task of the robots: N robots, the policy's D and graph; beta, target and the stop rule are ours.
+        self.task = HerdingTask(base.graph, config.beta, n, tuple(counts / n), tuple(fractions),
                                 base.D, config.mu if config.mu is not None else base.mu,
                                 base.exact if config.mu is None else False)
+        self._goal = {}  # what act() is given besides the state: a goal-conditioned policy, the target's counts
+        if policy.goal_conditioned:
+            if not whole_at(self.task.target_fractions, n):
+                raise ValueError(f"target {self.task.target_fractions.tolist()} is not whole at N={n} robots; a "
+                                 f"goal-conditioned policy is given the target as robot counts")
+            self._goal["target"] = np.rint(self.task.target_fractions * n).astype(np.int64)
+            policy.goal(self._goal["target"])  # a target the policy cannot express: ValueError naming it
         self.policy, self.config, self.grid = policy, config, grid
         self.rng = np.random.default_rng(config.seed)
         self.slots = grid.slots(n)  # ValueError naming the capacity if a cell cannot hold the whole fleet
@@ -245,7 +255,8 @@ class Supervisor:
         for k in range(1, config.max_iterations + 1):
             if self.task.is_terminal(counts):
                 break
-            action, was_random = self.policy.act(counts, self.leader, rng=self.rng, epsilon=config.epsilon)
+            action, was_random = self.policy.act(counts, self.leader, rng=self.rng, epsilon=config.epsilon,
+                                                 **self._goal)
             name = graph.action_names[action]
             self.status = Status(k, name, bool(was_random))
             report: DriveReport | None = None

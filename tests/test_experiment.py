@@ -37,9 +37,11 @@ def test_sarsa_reaches_the_target_without_video():
 
 
 def test_iteration_cap_exits_1():
-    run = experiment("--policy", "sarsa", "--no-video", "--max-iterations", "1", "--json")
-    assert run.returncode == 1, run.stderr
-    assert json.loads(run.stdout.splitlines()[-1])["reached"] is False
+    run = experiment("--policy", "sarsa", "--no-video", "--max-iterations", "1", "--json", "--target", "1,4,4,1")
+    assert run.returncode == 1, run.stderr  # --target: a fixed-target policy takes its own target
+    summary = json.loads(run.stdout.splitlines()[-1])
+    assert summary["reached"] is False and summary["target"] == [1, 4, 4, 1] and "warning" not in run.stderr
+    assert summary["initial_counts"] == [4, 1, 1, 4] and summary["stop_rule"] == "exact target [1, 4, 4, 1]"
 
 
 def _frames(path):
@@ -96,6 +98,12 @@ def other_graph_policy(tmp_path):
         (("--policy", "sarsa", "--epsilon", "2"), "must be a number in"),
         (("--policy", "sarsa", "--speed", "1e-9"), "over the limit of 14400 s"),
         (("--policy", "sarsa", "--max-iterations", "1000000000"), "over the limit of 100000"),
+        (("--policy", "sarsa", "--target", "0,5,5"), "--target 0,5,5: give 4 robot counts >= 0"),
+        (("--policy", "sarsa", "--target", "0,5,5,1"), "--target 0,5,5,1 places N=11 robots; policy 'sarsa' is for "
+                                                       "N=10"),
+        (("--policy", "sarsa", "--target", "0,x,5,5"), "not a comma-separated list"),
+        (("--policy", "sarsa", "--target", "0,5,5,0"), "--target 0,5,5,0: policy 'sarsa' is trained for the one target "
+                                                       "1,4,4,1 (it is not goal-conditioned"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_and_no_file(tmp_path, args, message):
@@ -161,7 +169,8 @@ def test_task_mismatches_exit_2(other_graph_policy, tmp_path, args, message):
 def test_help():
     run = experiment("--help")
     assert run.returncode == 0
-    for option in ("--policy", "--seed", "--beta", "--epsilon", "--max-iterations", "--initial", "--grid", "--robots",
+    for option in ("--policy", "--seed", "--beta", "--epsilon", "--max-iterations", "--initial", "--target", "--grid",
+                   "--robots",
                    "--arena", "--video",
                    "--no-video", "--json", "--speed", "--size"):
         assert option in run.stdout
