@@ -268,8 +268,9 @@ def main(argv=None) -> int:
     if video is not None:
         _check_video_length(args)
     supervisor = build_supervisor(args, checked)
-    cli.check_task(PROG, checked[0], supervisor.task, args.strict)
     task, policy, initial = supervisor.task, supervisor.policy, checked[1]
+    cli.check_task(PROG, policy.for_target(task.target_fractions) if policy.goal_conditioned else policy, task,
+                   args.strict)  # a goal-conditioned policy was trained for this target too
     goal = (task.target_counts.tolist() if task.target_counts is not None
             else f"MSE < {task.mu} to {np.round(task.target_fractions * task.n_agents, 6).tolist()}")
     print(f"policy {policy!r}; {task.n_agents} robots from {initial.tolist()} to {goal}, beta {args.beta}, "

@@ -12,6 +12,7 @@ import imageio.v2 as imageio
 import numpy as np
 import pytest
 
+from robotherd.goal import goal_table_shape
 from robotherd.graph import grid
 from robotherd.policy import load_policy, save_policy
 from robotherd.task import HerdingTask
@@ -164,6 +165,26 @@ def test_strict_refuses_another_task_before_the_run(tmp_path):
 def test_task_mismatches_exit_2(other_graph_policy, tmp_path, args, message):
     run = experiment("--policy", str(other_graph_policy), "--no-video", *args, cwd=tmp_path)
     assert run.returncode == 2 and message in run.stderr and run.stderr.count("\n") == 1, run.stderr
+
+
+@pytest.fixture()
+def coarse_goal_policy(tmp_path):
+    """A goal-conditioned policy file with D=5 for 10 robots: it expresses targets in fifths only (zero table)."""
+    task = HerdingTask(n_agents=10, D=5, exact=True)
+    return save_policy(tmp_path / "coarse.npz", np.zeros(goal_table_shape(task)), task, "qlearning",
+                       training=dict(alpha=0.3, gamma=0.9, epsilon=0.1, epsilon_decay="none", epsilon_min=0.01,
+                                     episodes=1, max_iterations=1, steps=0, seed=0), goal_conditioned=True)
+
+
+@pytest.mark.parametrize("target, message", [
+    ("1,4,4,1", "--target 1,4,4,1: target [1, 4, 4, 1] is not one a goal-conditioned policy with D=5 can express: "
+                "each fraction of the total must be a multiple of 1/5"),
+    ("2,4,4,2", "--target 2,4,4,2 places N=12 robots; policy"),
+])
+def test_a_target_the_goal_policy_cannot_express_exits_2(coarse_goal_policy, tmp_path, target, message):
+    run = experiment("--policy", str(coarse_goal_policy), "--target", target, "--no-video", cwd=tmp_path)
+    assert run.returncode == 2 and message in run.stderr and run.stderr.count("\n") == 1, run.stderr
+    assert run.stdout == "" and list(tmp_path.iterdir()) == [coarse_goal_policy]
 
 
 def test_help():
