@@ -33,7 +33,7 @@ from tqdm import tqdm
 from robotherd import cli, files
 from robotherd.arena import DEFAULT_SIZE, ArenaGrid
 from robotherd.policy import load_policy
-from robotherd.task import FRACTION_TOLERANCE
+from robotherd.task import FRACTION_TOLERANCE, whole_at
 
 __all__ = ["main"]
 
@@ -271,10 +271,11 @@ def main(argv=None) -> int:
     task, policy, initial = supervisor.task, supervisor.policy, checked[1]
     cli.check_task(PROG, policy.for_target(task.target_fractions) if policy.goal_conditioned else policy, task,
                    args.strict)  # a goal-conditioned policy was trained for this target too
-    goal = (task.target_counts.tolist() if task.target_counts is not None
-            else f"MSE < {task.mu} to {np.round(task.target_fractions * task.n_agents, 6).tolist()}")
-    print(f"policy {policy!r}; {task.n_agents} robots from {initial.tolist()} to {goal}, beta {args.beta}, "
-          f"seed {args.seed}")
+    scaled = task.target_fractions * task.n_agents  # the target in robots per cell
+    target = (np.rint(scaled).astype(int) if whole_at(task.target_fractions, task.n_agents) else np.round(scaled, 6)
+              ).tolist()
+    print(f"policy {policy!r}; {task.n_agents} robots from {initial.tolist()} to {target}"
+          f"{'' if task.exact else f' (MSE < {task.mu:g})'}, beta {args.beta}, seed {args.seed}")
 
     def report(record) -> None:
         flag = " (epsilon)" if record.random else ""
@@ -304,7 +305,7 @@ def main(argv=None) -> int:
     summary = {
         "reached": result.reached,
         "initial_counts": result.initial_counts,
-        "target": task.target_counts.tolist() if task.target_counts is not None else task.target_fractions.tolist(),
+        "target": target,
         "stop_rule": task.rule(),
         "iterations": result.iterations,
         "final_counts": result.final_counts,
