@@ -69,3 +69,13 @@ def test_the_command_runs_to_the_target_and_films_its_bars(tmp_path):
     bars = [red[:, int(x0 + slot * (v + 0.15)):int(x0 + slot * (v + 0.43))].any(axis=1).sum() / (base - top)
             for v in range(4)]
     np.testing.assert_allclose(bars, [0.0, 0.5, 0.5, 0.0], atol=0.03)  # the red target bars: 0, 1/2, 1/2, 0
+
+
+@pytest.mark.parametrize("start, target, mu, message", [
+    ([5, 0, 0, 0], None, 0.01, r"target \[0.1, 0.4, 0.4, 0.1\] is not whole at N=5 robots"),  # the policy's own
+    ([20, 0, 0, 0], [1, 4, 4, 11], None, r"target \[1, 4, 4, 11\] is not one a goal-conditioned policy with D=10 "
+                                         r"can express"),
+])
+def test_the_supervisor_refuses_a_target_the_policy_cannot_be_given(start, target, mu, message):
+    with pytest.raises(ValueError, match=message):
+        Supervisor(load_policy("any-target"), start, SupervisorConfig(mu=mu), target=target)
