@@ -693,13 +693,14 @@ def n_choices(n_options, leader, mask_noops, empty):
 def random_composition(counts, n, rng):
     """Fill ``counts`` (length M) with a uniformly random composition of ``n`` (every one of the
     ``C(n+M-1, M-1)`` equally likely): M-1 distinct bars among ``n+M-1`` slots, drawn one by one uniformly
-    among the free slots, and the gaps between them."""
+    among the free slots, and the gaps between them. The sorted bars are kept in ``counts[:M-1]`` and turned
+    into the gaps in place from the last one down (nothing allocated: the trainer's kernel has no NRT)."""
     m = counts.shape[0]
     slots = n + m - 1
-    bars = np.empty(m - 1, dtype=np.int64)
+    bars = counts  # bars[:j] sorted
     for j in range(m - 1):
         pick = uniform_int(slots - j, rng)  # the pick-th free slot
-        for i in range(j):  # bars[:j] are sorted: skip the taken slots at or below the pick
+        for i in range(j):  # skip the taken slots at or below the pick
             if bars[i] <= pick:
                 pick += 1
         at = j
@@ -707,11 +708,13 @@ def random_composition(counts, n, rng):
             bars[at] = bars[at - 1]
             at -= 1
         bars[at] = pick
-    previous = -1
-    for j in range(m - 1):
-        counts[j] = bars[j] - previous - 1
-        previous = bars[j]
-    counts[m - 1] = slots - previous - 1
+    if m == 1:
+        counts[0] = n
+        return
+    counts[m - 1] = slots - bars[m - 2] - 1
+    for j in range(m - 2, 0, -1):
+        counts[j] = bars[j] - bars[j - 1] - 1
+    # counts[0] is bars[0], the gap before the first bar
 
 
 @numba.njit(cache=True, inline="always")
@@ -721,7 +724,8 @@ def _start_counts(counts, initial, n, random_starts, rng):
     if random_starts >= 1.0 or (random_starts > 0.0 and rng.random() < random_starts):
         random_composition(counts, n, rng)
     else:
-        counts[:] = initial
+        for v in range(counts.shape[0]):  # a slice assignment would need the NRT
+            counts[v] = initial[v]
 
 
 @numba.njit(cache=True, inline="always")
@@ -825,15 +829,18 @@ def _meanfield_episode(q, rule, task, alpha, epsilon, counts, fractions, levels,
     return k
 
 
-@numba.njit(cache=True)
-def _train_chunk(q, rule, task, meanfield, alphas, epsilons, first, last, step_budget, rng, lengths):
+@numba.njit(cache=True, _nrt=False)
+def _train_chunk(q, rule, task, meanfield, alphas, epsilons, first, last, step_budget, rng, lengths, counts,
+                 fractions, levels):
     """Run episodes ``first, first+1, ..., last-1`` (on the mean-field model when ``meanfield``, else the count
     chain) until all are done or ``step_budget`` steps were spent (checked between episodes only); returns
-    ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length."""
-    m = task.initial.shape[0]
-    counts = np.empty(m, dtype=np.int64)
-    fractions = np.empty(m, dtype=np.float64)
-    levels = np.empty(m, dtype=np.int64)
+    ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length; ``counts``, ``levels`` (int64) and
+    ``fractions`` (float64), each of length M, are scratch.
+
+    Compiled without numba's reference counting (``_nrt=False``), so it allocates nothing (hence the scratch
+    arrays from the caller, who owns every array for the call). With it, every array handed to an inlined helper
+    (``repel``, ``observe_counts``, ``level_group``, ``_td_step``, ...) was an atomic incref and decref that
+    LLVM could not prune across the helpers' branches: about half of the trainer's time (perf, README)."""
     steps = 0
     e = first
     while e < last and steps < step_budget:
@@ -892,9 +899,12 @@ def train(
     arrays = task_arrays(task, tables=config.model == "dtmc", index=table_index(task, config.model))
     rule = LearningRule.of(config)
     meanfield = config.model == "meanfield"
+    m = task.n_vertices
+    scratch = (np.empty(m, dtype=np.int64), np.empty(m, dtype=np.float64), np.empty(m, dtype=np.int64))
 
     def chunk(q, alphas, epsilons, episode, last, budget, rng, lengths):
-        return _train_chunk(q, rule, arrays, meanfield, alphas, epsilons, episode, last, budget, rng, lengths)
+        return _train_chunk(q, rule, arrays, meanfield, alphas, epsilons, episode, last, budget, rng, lengths,
+                            *scratch)
 
     return run_chunks(chunk, task, config, shape, progress, state, chunk_seconds, until)
 

@@ -1,5 +1,7 @@
 """Tabular SARSA / Q-learning: the update rules, determinism, chunking, resume."""
 
+import hashlib
+
 import numpy as np
 import pytest
 
@@ -116,6 +118,32 @@ def test_same_seed_same_table_any_chunking():
     assert np.array_equal(a.q, b.q) and a.steps == b.steps
     c = train(task, TrainConfig(algo="qlearning", episodes=300, seed=8))
     assert not np.array_equal(a.q, c.q)
+
+
+# Tables of commit 0581e36 (the trainer before the compiled loop lost its reference counting): a change to the
+# kernels that is meant to be faster must give these very bytes (table and episode lengths, SHA-256, first 16 hex).
+_RECIPE_THEN = dict(alpha=0.3, gamma=0.999, epsilon=0.3, epsilon_decay="linear", epsilon_min=0.0, max_iterations=1000,
+                    reward="time", alpha_decay="linear", alpha_min=0.01, q_init="optimistic", random_starts=0.5,
+                    mask_noops=True)  # the robotherd recipe of that commit, spelt out: the recipe may change
+_PINNED_TABLES = [
+    ("2x2 N=100 sarsa, paper", HerdingTask(n_agents=100, D=10), dict(algo="sarsa", episodes=2000),
+     "a664f9db56af178a"),
+    ("2x2 N=10^5 qlearning", HerdingTask(n_agents=100_000, D=20), dict(algo="qlearning", episodes=300),
+     "47e71cf6814a4d6b"),
+    ("2x2 N=10 exact, recipe", HerdingTask(n_agents=10, exact=True), dict(_RECIPE_THEN, algo="qlearning",
+     episodes=3000, seed=3), "460695739030defa"),
+    ("2x2 mean field", HerdingTask(n_agents=100, D=10), dict(algo="qlearning", episodes=2000, model="meanfield",
+     reward="time", q_init="pessimistic", gamma=0.99, alpha_decay="exponential", alpha_min=0.01), "df5072b7ad76b3c8"),
+    ("3x3 N=12, recipe", HerdingTask(grid(3, 3), 0.1, 12, (1 / 3, 0, 0) * 3, (1 / 6, 1 / 12, 1 / 12) * 3, D=6,
+     mu=0.005), dict(_RECIPE_THEN, algo="sarsa", episodes=2000, random_starts=1.0), "d53f9010c65d4ea1"),
+]
+
+
+@pytest.mark.parametrize("name, task, settings, digest", _PINNED_TABLES, ids=[t[0] for t in _PINNED_TABLES])
+def test_same_seed_same_table_as_pinned(name, task, settings, digest):
+    result = train(task, TrainConfig(**settings))
+    got = hashlib.sha256(np.ascontiguousarray(result.q).tobytes() + result.lengths.tobytes()).hexdigest()[:16]
+    assert got == digest, name
 
 
 def test_stop_and_continue_gives_the_same_table():
