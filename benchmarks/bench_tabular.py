@@ -1,6 +1,12 @@
 """Training speed: the compiled loop at N=100 and N=10^6 versus a plain Python Q-learning loop over the env.
 
-Run: ``.venv/bin/python benchmarks/bench_tabular.py`` (one core; about a minute).
+Run: ``.venv/bin/python benchmarks/bench_tabular.py`` (one core; about a minute). Rates are TD steps per wall
+second and, in brackets, per CPU second of the training thread (``time.thread_time``), the steadier figure on a
+shared machine.
+
+``--against DIR``: the compiled rate (N=100, both algorithms) of this checkout and of another one at DIR (e.g.
+``git worktree add /tmp/old 48b6199``), run in turn in fresh processes, ``--rounds`` times each (three training runs
+per process); prints the medians and their ratio.
 
 ``--grids``: the compiled rate on the 2x2 grid (N=10, D=10, the 10-robot task), the 3x3 grid (N=10, D=10 and
 N=12, D=6) and the 4x4 grid (N=6, D=6), paper reward, mu targets, with each table's rows (the distributions rounding
@@ -12,10 +18,12 @@ mu=0.0025, D=10 and 20, both algorithms, seeds 0-4), each policy evaluated on th
 """
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -28,11 +36,33 @@ from robotherd.tabular import TrainConfig, table_shape, train
 from robotherd.task import HerdingTask
 
 
-def compiled_rate(n_agents: int, algo: str, episodes: int = 100_000) -> float:
+def compiled_rate(n_agents: int, algo: str, episodes: int = 100_000) -> tuple[float, float]:
+    """``(TD steps per wall second, per CPU second of this thread)`` of one training run (paper settings)."""
     task = HerdingTask(n_agents=n_agents, D=10, mu=0.0025)
     train(task, TrainConfig(algo=algo, episodes=10))  # load the cached compiled code
+    cpu = time.thread_time()
     result = train(task, TrainConfig(algo=algo, episodes=episodes))
-    return result.steps_per_second
+    return result.steps_per_second, result.steps / (time.thread_time() - cpu)
+
+
+def against(other: str, rounds: int) -> None:
+    """This checkout's compiled rate beside the one at ``other``, in turn: this script with ``--rates`` in fresh
+    processes whose ``robotherd`` is either checkout's."""
+    here = str(Path(__file__).resolve().parents[1])
+    rates: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    for _ in range(rounds):
+        for name, root in (("other", other), ("this", here)):
+            out = subprocess.run([sys.executable, __file__, "--rates"], cwd=root, check=True, capture_output=True,
+                                 text=True, env=os.environ | {"PYTHONPATH": root}).stdout
+            for line in out.splitlines():
+                algo, wall, cpu = line.split()
+                rates.setdefault((name, algo), []).append((float(wall), float(cpu)))
+    for algo in ("sarsa", "qlearning"):
+        med = {name: [statistics.median(r[i] for r in rates[(name, algo)]) for i in (0, 1)]
+               for name in ("other", "this")}
+        print(f"{algo:9s} this {med['this'][0] / 1e6:5.2f} ({med['this'][1] / 1e6:5.2f}) M TD steps/s, {other}: "
+              f"{med['other'][0] / 1e6:5.2f} ({med['other'][1] / 1e6:5.2f}); ratio {med['this'][0] / med['other'][0]:.2f}"
+              f" ({med['this'][1] / med['other'][1]:.2f}), medians of {len(rates[('this', algo)])} runs each")
 
 
 def python_rate(seconds: float = 5.0) -> float:
@@ -40,6 +70,8 @@ def python_rate(seconds: float = 5.0) -> float:
     env = gym.make(robotherd.ENV_ID, n_agents=100, D=10, mu=0.0025)
     rng = np.random.default_rng(0)
     q: dict[tuple, np.ndarray] = {}
+    env.reset(seed=0)
+    env.step(0)  # load (or compile) the env's compiled code before timing
     steps, start = 0, time.perf_counter()
     obs, _ = env.reset(seed=0)
     while time.perf_counter() - start < seconds:
@@ -121,16 +153,33 @@ def grid_rates(episodes: int = 20_000) -> None:
     for name, task in GRID_TASKS.items():
         config = dict(algo="qlearning", max_iterations=1000, gamma=0.99)
         train(task, TrainConfig(episodes=10, **config))  # load the cached compiled code
-        rates = sorted(train(task, TrainConfig(episodes=episodes, seed=s, **config)).steps_per_second
-                       for s in range(3))
-        print(f"{name}: {table_shape(task)[0]:>7} row groups, {rates[1] / 1e6:5.2f} M TD steps/s", flush=True)
+        rates = []
+        for seed in range(3):
+            cpu = time.thread_time()
+            result = train(task, TrainConfig(episodes=episodes, seed=seed, **config))
+            rates.append((result.steps_per_second, result.steps / (time.thread_time() - cpu)))
+        wall, per_cpu = (statistics.median(r[i] for r in rates) for i in (0, 1))
+        print(f"{name}: {table_shape(task)[0]:>7} row groups, {wall / 1e6:5.2f} ({per_cpu / 1e6:5.2f}) M TD steps/s",
+              flush=True)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--meanfield", action="store_true", help="the mean-field versus DTMC training comparison")
     parser.add_argument("--grids", action="store_true", help="the rate on the 2x2, 3x3 and 4x4 grids")
+    parser.add_argument("--against", metavar="DIR", help="compare the compiled rate with the checkout at DIR")
+    parser.add_argument("--rounds", type=int, default=3, help="with --against: processes per checkout (default 3)")
+    parser.add_argument("--rates", action="store_true", help="print 'algo wall-rate cpu-rate' of three N=100 runs "
+                        "per algorithm (what --against runs)")
     args = parser.parse_args()
+    if args.rates:
+        for algo in ("sarsa", "qlearning"):
+            for _ in range(3):
+                print(algo, *compiled_rate(100, algo), flush=True)
+        return
+    if args.against:
+        against(args.against, args.rounds)
+        return
     if args.meanfield:
         meanfield_comparison()
         return
@@ -140,8 +189,9 @@ def main() -> None:
     rates = {}
     for n in (100, 10**6):
         for algo in ("sarsa", "qlearning"):
-            rates[(n, algo)] = compiled_rate(n, algo)
-            print(f"compiled {algo:9s} N={n:>7}: {rates[(n, algo)] / 1e6:6.2f} M TD steps/s", flush=True)
+            rates[(n, algo)], per_cpu = compiled_rate(n, algo)
+            print(f"compiled {algo:9s} N={n:>7}: {rates[(n, algo)] / 1e6:6.2f} ({per_cpu / 1e6:6.2f}) M TD steps/s",
+                  flush=True)
     plain = python_rate()
     print(f"plain Python Q-learning over gym env (N=100): {plain / 1e3:.1f} k steps/s")
     print(f"ratio compiled/plain (qlearning, N=100): {rates[(100, 'qlearning')] / plain:.0f}x")
