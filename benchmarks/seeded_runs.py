@@ -23,7 +23,10 @@ from robotherd.experiment import build_supervisor, experiment_arguments
 def _parser() -> argparse.ArgumentParser:
     parser = cli.ArgumentParser(prog="benchmarks/seeded_runs.py", description=__doc__.split("\n\n")[0])
     experiment_arguments(parser)
-    parser.add_argument("--seeds", type=cli.positive_int, default=200, help="run seeds 0 .. SEEDS-1")
+    parser.add_argument("--seeds", type=cli.positive_int, default=200,
+                        help="run seeds FIRST_SEED .. FIRST_SEED + SEEDS - 1")
+    parser.add_argument("--first-seed", type=cli.non_negative_int, default=0,
+                        help="the first seed (to split a batch, or to rerun one seed: --first-seed S --seeds 1)")
     parser.add_argument("--out", type=Path, required=True, help="JSON-lines file the runs are appended to")
     return parser
 
@@ -35,7 +38,7 @@ def main(argv=None) -> int:
         done = {json.loads(line)["seed"] for line in args.out.read_text().splitlines() if line.strip()}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with args.out.open("a") as out:
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             if seed in done:
                 continue
             args.seed = seed
