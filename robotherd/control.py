@@ -33,19 +33,29 @@ velocity clockwise so that robots pass each other on the right. A robot ``i`` is
 point lies ahead of it (in the half-plane its nominal velocity ``u_i`` points into) closer than ``rho``, and it is
 still on its way (its centre more than ``2 e`` from its goal, ``e`` the settle radius)::
 
-       u_i <- Rot(-phi_i) u_i,   phi_i = phi_max * clip((rho - s_i) / (rho - r), 0, 1)
-                                              * clip((|g_i - c_i| - e) / e, 0, 1)
+       u_i <- Rot(-phi_i) u_i,   phi_i = phi_max * clip((rho - s_i) / (rho - r), 0, 1) * w_i
+       w_i = clip((|g_i - c_i| - e) / e, 0, 1)                                   (on its way)
 
-(counter-clockwise, ``-phi_i``, for a robot with a wall on its right: its right-hand side meets the barrier's
-boundary within ``wall_clearance``, so it passes a robot parked ahead along a wall on the open side), with
-``s_i`` the distance from ``p_i`` to the nearest projected point ahead of it, ``r`` the barrier's safety
-radius and ``rho`` the distance where the turn starts. The rule is deterministic, identical for all robots, and
-vanishes when nobody is ahead or within ``e`` of the goal. The last factor matters: a turned field around a goal
-with a neighbour parked nearby makes a unicycle, whose point ``p = c + d e(theta)`` leads its centre, circle its
-goal for ever at about 1.5 cm and 0.011 m/s (never "stopped"; the 11 robot-iterations not arrived of sarsa seed 27
-were such orbits), so close to the goal the plain position controller, which converges, takes over. As long as
-``phi_max < 90 deg`` the turned field still has positive inner product with ``g_i - c_i``, so a robot keeps
-approaching its goal.
+with ``s_i`` the distance from ``p_i`` to the nearest projected point ``p_j`` ahead of it, ``r`` the barrier's
+safety radius and ``rho`` the distance where the turn starts. Two robots that are both on their way both turn to
+their right, so they circle each other the same way and pass. The one exception is a *parked* blocker (``w_j = 0``,
+within ``e`` of its goal, so it does not turn) with the boundary close on ``i``'s right: when the room from ``p_j``
+to the barrier's boundary along ``i``'s right-hand normal is below ``wall_clearance`` (default ``2 r``: ``i``'s point
+would not fit between them), ``i`` turns counter-clockwise (``-phi_i`` becomes ``+phi_i``) and passes the parked
+robot on the open side. The room is measured at the parked robot, which stands still, not at ``i``: measured at a
+moving robot the side would flip back and forth as its own turn carried it across the threshold (two robots
+head-on 0.30 m from the bottom wall once stalled that way for whole drive timeouts), and a robot on its way that
+flipped would meet one that did not on the same side.
+
+The rule is deterministic, identical for all robots, and vanishes when nobody is ahead or within ``e`` of the
+goal. The last factor matters: a turned field around a goal with a neighbour parked nearby makes a unicycle, whose
+point ``p = c + d e(theta)`` leads its centre, circle its goal for ever at about 1.5 cm and 0.011 m/s (never
+"stopped"; the 11 robot-iterations not arrived of sarsa seed 27 were such orbits), so close to the goal the plain
+position controller, which converges, takes over. As long as ``phi_max < 90 deg`` the turned field still has
+positive inner product with ``g_i - c_i``, so a robot keeps approaching its goal.
+
+The rule breaks stalls of passing robots; it cannot make room where there is none. That is the slot layout's part
+(``robotherd.arena``: a cell's robots are spread over it, so parked robots leave lanes between them).
 """
 
 from __future__ import annotations
@@ -149,30 +159,31 @@ def saturate_wheels(wheels: np.ndarray, limit: float = WHEEL_SPEED_LIMIT) -> tup
 def right_hand_rule(u: np.ndarray, points: np.ndarray, goal_distance: np.ndarray,
                     max_angle: float = np.deg2rad(40.0), onset: float = 0.45, safety_radius: float = 0.17,
                     settle_radius: float = 0.05, bounds: tuple[float, float, float, float] | None = None,
-                    wall_clearance: float = 0.3) -> np.ndarray:
+                    wall_clearance: float | None = None) -> np.ndarray:
     """Turn each blocked robot's nominal velocity clockwise by ``phi_i`` (see the module docstring).
 
     u: (n, 2) nominal velocities, m/s. points: (n, 2) projected points, m. goal_distance: (n,) distance from each
     centre to its goal, m. max_angle: phi_max, rad (< pi/2). onset: rho, m, the distance of the nearest point
     ahead where the turn starts; full turn at ``safety_radius`` r, m. settle_radius: e, m: no turn within e of the
     goal, the full turn beyond 2 e. bounds: ``(x_lo, x_hi, y_lo, y_hi)`` the points must stay in, m; a robot whose
-    right-hand side reaches them within ``wall_clearance`` m (a wall on its right: turning into it would not get
-    it past a robot parked ahead along the wall) turns counter-clockwise instead. Returns the turned velocities
-    (n, 2), m/s; their lengths are unchanged.
+    nearest point ahead is a parked robot (within e of its goal) with less than ``wall_clearance`` m (default
+    ``2 r``) from that point to the bounds along the robot's right-hand normal turns counter-clockwise instead.
+    Returns the turned velocities (n, 2), m/s; their lengths are unchanged.
     """
     u = np.asarray(u, dtype=float)
     points = np.asarray(points, dtype=float)
     if len(points) < 2:
         return u.copy()
     offsets = points[None, :, :] - points[:, None, :]  # offsets[i, j] = p_j - p_i
-    gaps = np.linalg.norm(offsets, axis=2)
-    ahead = np.einsum("ijk,ik->ij", offsets, u) > 0
-    nearest = np.where(ahead, gaps, np.inf).min(axis=1)
+    gaps = np.where(np.einsum("ijk,ik->ij", offsets, u) > 0, np.linalg.norm(offsets, axis=2), np.inf)
+    blocker = gaps.argmin(axis=1)
+    nearest = gaps[np.arange(len(points)), blocker]
     on_the_way = np.clip((np.asarray(goal_distance, dtype=float) - settle_radius) / settle_radius, 0.0, 1.0)
     phi = max_angle * np.clip((onset - nearest) / (onset - safety_radius), 0.0, 1.0) * on_the_way
     if bounds is not None:
-        phi = np.where(_wall_distance(points, np.stack([u[:, 1], -u[:, 0]], axis=1), bounds) < wall_clearance,
-                       -phi, phi)
+        clearance = 2 * safety_radius if wall_clearance is None else wall_clearance
+        room = _wall_distance(points[blocker], np.stack([u[:, 1], -u[:, 0]], axis=1), bounds)
+        phi = np.where((on_the_way[blocker] == 0) & (room < clearance), -phi, phi)
     c, s = np.cos(phi), np.sin(phi)
     return np.stack([c * u[:, 0] + s * u[:, 1], -s * u[:, 0] + c * u[:, 1]], axis=1)
 

@@ -77,3 +77,14 @@ def test_right_hand_rule_turns_away_from_a_wall_on_the_right():
     assert turned[0, 1] > 0  # away from the wall
     open_floor = right_hand_rule(u, points + [0, 0.85], np.array([1.0, 0.0]), bounds=bounds)
     assert open_floor[0, 1] < 0  # in the open: the right-hand rule
+
+
+def test_right_hand_rule_head_on_at_a_wall_both_keep_right():
+    """Two robots on their way head-on 0.26 m above the bottom boundary: both turn to their right (they circle each
+    other one way). The wall flip is for a parked blocker only; measured at the robot itself it once turned the
+    eastbound robot to its left, both dodged up, and the pair stalled for whole drive timeouts."""
+    u = np.array([[0.1, 0.0], [-0.1, 0.0]])
+    points = np.array([[0.0, -0.65], [0.25, -0.65]])
+    turned = right_hand_rule(u, points, np.array([1.0, 1.0]), bounds=(-1.5, 1.5, -0.91, 0.91))
+    assert turned[0, 1] < 0 < turned[1, 1]
+

@@ -155,3 +155,15 @@ def test_a_larger_arena_moves_walls_and_barrier_boundary():
     assert np.abs(testbed.initial[:, 0]).max() > 1.6  # the default placement uses the room
     report = testbed.drive_to(np.vstack(grid.slots(20))[::9][:20], timeout=60.0)
     assert report.arrived.all() and report.collisions == report.boundary_violations == report.qp_failures == 0
+
+
+def test_a_head_on_stall_near_a_wall_resolves():
+    """3x3 seed 0 with spread slots, iteration 3: robot 0 bound east meets robot 1 bound west, 0.3 m above the bottom
+    boundary, robot 2 parked behind. With the wall flip measured at the moving robot they stood 0.25 m apart for
+    whole 60 s drive timeouts; both keeping right, they pass in about 8 s."""
+    initial = np.array([[-0.943, -0.608, -0.101], [-0.688, -0.579, 2.007], [-1.334, -0.667, -1.379]])
+    testbed = tb.Testbed(3, initial=initial, grid=ArenaGrid(3, 3))
+    report = testbed.drive_to(np.array([[0.0, -0.667], [-0.8, -0.667], [-1.333, -0.667]]), timeout=20.0)
+    assert report.arrived.all() and report.time < 15.0
+    assert report.collisions == 0 and report.boundary_violations == 0 and report.qp_failures == 0
+
