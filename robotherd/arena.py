@@ -9,6 +9,14 @@ Goal slots (:func:`cell_slots`): the points a robot sent to a cell parks at. The
 robot in one cell, so each cell has a slot for each robot of the fleet; :attr:`ArenaGrid.capacity` is the most
 robots a cell's slots hold (the largest fleet the testbed accepts). Slots keep ``SLOT_MARGIN`` from the cell's
 edges and ``SLOT_SPACING`` between each other, also across a split line (``2 * SLOT_MARGIN >= SLOT_SPACING``).
+
+Spread slots (:meth:`ArenaGrid.layout`, what the supervisor parks a cell's ``k`` robots on): the ``k``-point layout
+of the cell with the edge margin grown to half the spacing, ``m = s / 2`` (or ``SLOT_MARGIN`` where the ``k`` points
+do not fit at ``s >= 2 SLOT_MARGIN``), so the cell is tiled as if its neighbours' robots were its own: parked robots
+are at least ``s`` apart within the cell and about ``s`` across a split line. Fixed slots for the whole fleet would
+pack a sparse cell's few robots at the near edge at 0.236 m (3x3 grid, 12 slots), walls that a robot cannot pass:
+passing between two parked robots needs their projected points ``2 r = 0.34`` m apart (plus ``2 d`` for their
+headings). Spread over the cell, up to 4 robots of a 3x3 cell (1.07 m x 0.67 m) are 0.37 m apart, 6 robots 0.33 m.
 """
 
 from __future__ import annotations
@@ -20,7 +28,7 @@ import numpy as np
 
 from robotherd.graph import Graph, grid
 
-__all__ = ["DEFAULT_SIZE", "SLOT_MARGIN", "SLOT_SPACING", "ArenaGrid", "cell_slots", "slot_capacity"]
+__all__ = ["DEFAULT_SIZE", "SLOT_MARGIN", "SLOT_SPACING", "ArenaGrid", "cell_slots", "slot_capacity", "spread_margin"]
 
 DEFAULT_SIZE = (3.2, 2.0)
 """Width (x) and height (y) of the Robotarium's arena, m."""
@@ -84,6 +92,27 @@ def cell_slots(xmin: float, xmax: float, ymin: float, ymax: float, n: int = 10, 
     dx = width / (per_row - 0.5) if staggered else 0.0
     points = [(x + (dx / 2 if staggered and r % 2 else 0.0), y) for r, y in enumerate(ys) for x in xs]
     return np.array(points[:n])
+
+
+def spread_margin(xmin: float, xmax: float, ymin: float, ymax: float, n: int,
+                  edge_margin: float = SLOT_MARGIN) -> float:
+    """The edge margin ``m >= edge_margin`` (m) at which the best lattice of ``n`` points in the cell shrunk by ``m``
+    has spacing ``s(m) = 2 m``: ``s`` falls as ``m`` grows, so bisection finds it (``edge_margin`` when already
+    ``s(edge_margin) <= 2 edge_margin``; one point goes to the centre). Within 0.1 mm, on the side ``s >= 2 m``."""
+    width, height = xmax - xmin, ymax - ymin
+
+    def excess(m: float) -> float:
+        return _lattice(max(width - 2 * m, 0.0), max(height - 2 * m, 0.0), n)[0] - 2 * m
+
+    lo, hi = edge_margin, max(width, height) / 2
+    if excess(lo) <= 0:
+        return edge_margin
+    if excess(hi) > 0:
+        return min(width, height) / 2
+    while hi - lo > 1e-4:
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if excess(mid) > 0 else (lo, mid)
+    return lo
 
 
 def slot_capacity(xmin: float, xmax: float, ymin: float, ymax: float, edge_margin: float = SLOT_MARGIN,
@@ -169,6 +198,12 @@ class ArenaGrid:
             raise ValueError(f"{n} robots do not fit the {self}: a cell's goal slots hold at most {self.capacity} "
                              f"robots (the herding can gather all of them in one cell); use fewer robots or a "
                              f"larger arena")
+
+    def layout(self, cell: int, k: int) -> np.ndarray:
+        """The spread slots (k, 2), m, of ``k`` robots parked in ``cell`` (module docstring); ``k`` <= capacity."""
+        self.check_fleet(k)
+        bounds = self.bounds(cell)
+        return cell_slots(*bounds, n=k, edge_margin=spread_margin(*bounds, k))
 
     def slots(self, n: int) -> list[np.ndarray]:
         """The ``n`` goal slots (n, 2) of every cell; ValueError naming the capacity if ``n`` do not fit."""

@@ -8,8 +8,9 @@ One iteration ``k`` (design.md, "One herding iteration on the testbed"):
 3. a move glides the projected leader (blue) to the neighbouring cell's centre in ``leader_move_time`` simulated
    seconds; a move off the grid leaves it in place. On Stay the leader turns red, and each robot in its cell is
    sent, independently, to each neighbour cell ``u`` with probability ``beta`` (else it stays), which is the
-   multinomial repulsion of the count model robot by robot; the robots sent to one cell share its free goal slots
-   by an optimal assignment (least sum of squared distances, so their paths do not cross);
+   multinomial repulsion of the count model robot by robot; every cell whose robots changed parks its ``k`` robots
+   (those that stay and those that arrive) on its spread slots for ``k`` (``ArenaGrid.layout``), shared by an
+   optimal assignment (least sum of squared distances, so their paths do not cross);
 4. the robots drive to their goal slots (``Testbed.drive_to``: position controller, OSQP barrier certificate,
    wheel saturation) until all have arrived and stopped, or ``drive_timeout`` passes.
 
@@ -177,19 +178,28 @@ class Supervisor:
             policy.goal(self._goal["target"])  # a target the policy cannot express: ValueError naming it
         self.policy, self.config, self.grid = policy, config, grid
         self.rng = np.random.default_rng(config.seed)
-        self.slots = grid.slots(n)  # ValueError naming the capacity if a cell cannot hold the whole fleet
+        grid.check_fleet(n)  # ValueError naming the capacity if a cell cannot hold the whole fleet
+        self._layouts: dict[tuple[int, int], np.ndarray] = {}
         self.cell = np.repeat(np.arange(grid.n_cells), counts)  # assigned cell of each robot
-        self.slot = np.empty(n, dtype=np.int64)
+        self.slot = np.empty(n, dtype=np.int64)  # its slot in the cell's layout for the cell's assigned count
         for v in range(grid.n_cells):
             robots = np.flatnonzero(self.cell == v)
-            self.slot[robots] = self.rng.choice(n, size=len(robots), replace=False)
+            self.slot[robots] = self.rng.permutation(len(robots))
         headings = self.rng.uniform(-np.pi, np.pi, size=n)
         self.testbed = Testbed(n_robots=n, initial=np.column_stack([self._goals(), headings]), grid=grid)
         self.leader = int(self.rng.integers(grid.n_cells))
         self.status = Status()
 
+    def _layout(self, cell: int, k: int) -> np.ndarray:
+        """The spread slots (k, 2) of ``cell`` for ``k`` robots, m (cached)."""
+        if (cell, k) not in self._layouts:
+            self._layouts[cell, k] = self.grid.layout(cell, k)
+        return self._layouts[cell, k]
+
     def _goals(self) -> np.ndarray:
-        return np.array([self.slots[c][s] for c, s in zip(self.cell, self.slot)])
+        """Each robot's goal slot (n, 2), m."""
+        counts = self._assigned_counts()
+        return np.array([self._layout(c, counts[c])[s] for c, s in zip(self.cell, self.slot)])
 
     def counts(self) -> np.ndarray:
         """Robots per cell from their MuJoCo poses."""
@@ -210,13 +220,14 @@ class Supervisor:
                 on_period(self.testbed, self.status)
 
     def _repel(self) -> None:
-        """Send each robot in the leader's cell to a neighbour cell with probability beta each, to a free slot.
+        """Send each robot in the leader's cell to a neighbour cell with probability beta each; re-park the cells.
 
-        The cells are drawn first, robot by robot; then the robots bound for each cell ``u`` get ``u``'s free slots
-        by an optimal assignment (scipy's ``linear_sum_assignment``) minimising the sum of squared distances from
-        the robots' centres to their slots. With that cost no two straight paths cross (swapping the ends of two
-        crossing segments would shorten the sum), so robots headed for one cell do not meet head-on where they need
-        not; the greedy "nearest free slot" rule could hand one robot the slot behind another.
+        The cells are drawn first, robot by robot. Then every cell whose robots changed (the leader's, if a robot
+        left, and each that received one) parks its ``k`` robots on its spread slots for ``k``, by an optimal
+        assignment (scipy's ``linear_sum_assignment``) minimising the sum of squared distances from the robots'
+        centres to the slots. With that cost no two straight paths cross (swapping the ends of two crossing
+        segments would shorten the sum), and a parked robot shifts to make room rather than wait on a slot behind
+        it: an arrival takes the slots near its side of the cell. The other cells' robots stay where they are.
         """
         v = self.leader
         rates = self.task.rates
@@ -227,15 +238,18 @@ class Supervisor:
         movers = np.flatnonzero(self.cell == v)
         destinations = np.array([choices[self.rng.choice(len(choices), p=probabilities)] for _ in movers],
                                 dtype=np.int64)
+        if np.all(destinations == v):
+            return
+        self.cell[movers] = destinations
         centres = self.testbed.poses()[:, :2]
-        for u in neighbours:
-            robots = movers[destinations == u]
+        for u in [v] + sorted(set(destinations.tolist()) - {v}):
+            robots = np.flatnonzero(self.cell == u)
             if robots.size == 0:
                 continue
-            free = np.setdiff1d(np.arange(len(self.slots[u])), self.slot[self.cell == u])
-            cost = ((centres[robots, None, :] - self.slots[u][None, free, :]) ** 2).sum(axis=2)
+            slots = self._layout(u, robots.size)
+            cost = ((centres[robots, None, :] - slots[None, :, :]) ** 2).sum(axis=2)
             rows, columns = linear_sum_assignment(cost)
-            self.cell[robots[rows]], self.slot[robots[rows]] = u, free[columns]
+            self.slot[robots[rows]] = columns
 
     def run(self, on_period: Callable[[Testbed, Status], None] | None = None,
             on_iteration: Callable[[IterationRecord], None] | None = None) -> RunResult:

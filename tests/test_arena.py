@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from robotherd.arena import SLOT_MARGIN, SLOT_SPACING, ArenaGrid, cell_slots, slot_capacity
+from robotherd.arena import SLOT_MARGIN, SLOT_SPACING, ArenaGrid, cell_slots, slot_capacity, spread_margin
 
 
 def _closest(points):
@@ -61,6 +61,30 @@ def test_ten_slots_in_a_robotarium_cell_are_staggered_rows():
     assert _closest(slots) > 0.38  # a staggered 4-4-4 lattice beats the 5 x 2 one (0.34 m)
     with pytest.raises(ValueError, match="do not fit"):
         cell_slots(0.0, 0.5, 0.0, 0.5, n=10)
+
+
+@pytest.mark.parametrize("rows, cols", [(2, 2), (3, 3), (4, 4)])
+def test_spread_slots_keep_half_the_spacing_from_the_edges(rows, cols):
+    """k robots of a cell are spread over it with the edge at about half their spacing, so across a split line too
+    they keep about that spacing; a sparse cell leaves lanes (>= 0.34 m) that fixed slots at its edge would close."""
+    g = ArenaGrid(rows, cols)
+    previous = np.inf
+    for k in range(1, g.capacity + 1):
+        slots = g.layout(0, k)
+        assert slots.shape == (k, 2)
+        np.testing.assert_array_equal(g.cell_of(slots), 0)
+        x0, x1, y0, y1 = g.bounds(0)
+        edge = min(slots[:, 0].min() - x0, x1 - slots[:, 0].max(), slots[:, 1].min() - y0, y1 - slots[:, 1].max())
+        spacing = _closest(slots) if k > 1 else np.inf
+        assert edge >= spread_margin(*g.bounds(0), k) - 1e-9 >= SLOT_MARGIN - 1e-9
+        assert spacing >= min(2 * edge, SLOT_SPACING) - 2e-4 and spacing <= previous + 1e-9
+        previous = spacing
+    np.testing.assert_allclose(g.layout(0, 1)[0], g.centre(0))
+    if (rows, cols) == (3, 3):
+        assert _closest(g.layout(0, 4)) > 0.37 > _closest(g.slots(12)[0][:4])  # 12 fixed: 0.236 m at the top edge
+        np.testing.assert_allclose(g.layout(0, 12), g.slots(12)[0])  # full: the capacity's layout
+    with pytest.raises(ValueError, match=f"at most {g.capacity} robots"):
+        g.layout(0, g.capacity + 1)
 
 
 @pytest.mark.parametrize("kwargs, message", [(dict(rows=0), "rows must be"), (dict(width=-1.0), "arena width"),
