@@ -61,6 +61,16 @@ def test_sarsa_seed_27_every_robot_arrives():
     assert all(d is not None for d in drives) and result.min_distance == min(drives) > 0.12
 
 
+def test_grid_3x3_seed_9_every_robot_arrives():
+    """12 robots on 3x3: with fixed slots for the whole fleet (0.236 m apart, packed at a cell's edge) 3 robots did
+    not get past the parked robots to their slots; spread slots leave lanes, and the run is clean."""
+    result = Supervisor(load_policy("grid-3x3"), [4, 0, 0, 4, 0, 0, 4, 0, 0], SupervisorConfig(seed=9),
+                        grid=ArenaGrid(3, 3)).run()
+    assert result.reached and result.not_arrived == 0 and result.mismatches == 0
+    assert result.total("collisions") == 0 and result.total("boundary_violations") == 0
+    assert result.min_distance > 0.15
+
+
 def _counts_from_mujoco(testbed):
     """Robots per cell, counted here from each chassis' free joint in MuJoCo: cells 0 1 / 2 3 split at x = 0 (x = 0
     goes right) and y = 0 (y = 0 goes down)."""
@@ -72,12 +82,15 @@ def _counts_from_mujoco(testbed):
 
 
 def _push_a_robot_into_another_cell(testbed, rng):
-    """Move one robot (as a bump or a slip would) to the centre of another cell, if no robot is near it there."""
-    centres = np.array([[-0.8, 0.5], [0.8, 0.5], [-0.8, -0.5], [0.8, -0.5]])
+    """Move one robot (as a bump or a slip would) to a spot of another cell (its centre or a point 0.4 m x 0.25 m
+    off it) that no robot is near."""
+    centres = (np.array([[-0.8, 0.5], [0.8, 0.5], [-0.8, -0.5], [0.8, -0.5]])[:, None]
+               + np.array([[0, 0], [0.4, 0.25], [-0.4, 0.25], [0.4, -0.25], [-0.4, -0.25]])).reshape(-1, 2)
     positions = np.array([testbed.data.joint(f"robot{i}/root").qpos[:2] for i in range(testbed.n_robots)])
     robot = int(rng.integers(testbed.n_robots))
+    grid = ArenaGrid()
     free = [c for c in centres if np.linalg.norm(positions - c, axis=1).min() > 0.3
-            and np.linalg.norm(positions[robot] - c) > 0.5]
+            and grid.cell_of(c[None])[0] != grid.cell_of(positions[robot][None])[0]]
     if free:
         joint = testbed.data.joint(f"robot{robot}/root")
         joint.qpos[:2] = free[int(rng.integers(len(free)))]
