@@ -11,7 +11,10 @@ Table
     ``(G, rows, M, A)`` float64: for each goal, the table of a one-target policy (:func:`robotherd.tabular.
     table_shape`: the row groups of the discretized distributions ``F`` the task's N reaches, then one for the rest;
     the leader; the action). Flattened to ``(G * rows * M, A)``, goal ``g``'s rows start at ``g * rows * M``
-    (:func:`goal_offset`), so ``q[g]`` is a one-target table and every one-target tool reads it.
+    (:func:`goal_offset`), so ``q[g]`` is a one-target table and every one-target tool reads it. Training keeps
+    the goals innermost, ``(rows, M, A, G)`` (the G values a step updates are then contiguous in memory, as are
+    those of each action of its bootstrap, and the loop over the goals vectorizes), and returns the table
+    transposed to this layout; a checkpoint holds the training layout.
 
 All-goals updating (Kaelbling 1993, "Learning to achieve goals"; the tabular ancestor of hindsight relabelling)
     Every sampled transition ``(n, leader, a) -> (n', leader')`` of the count chain, whatever goal the episode
@@ -52,8 +55,8 @@ import numpy as np
 
 from robotherd import compositions
 from robotherd.sampling import uniform_int
-from robotherd.tabular import (TaskArrays, TrainConfig, TrainProgress, TrainResult, TrainState, _row_max,
-                               _start_counts, _td_update, _check_table_size, LearningRule, MAX_TABLE_BYTES,
+from robotherd.tabular import (TaskArrays, TrainConfig, TrainProgress, TrainResult, TrainState, _start_counts,
+                               _check_table_size, LearningRule, MAX_TABLE_BYTES,
                                choose_action, level_group, n_choices, observe_counts, run_chunks, table_shape,
                                task_arrays)
 from robotherd.swarm import repel
@@ -154,18 +157,23 @@ def _goals_met(counts, n, exact, goal_counts, goal_fractions, mu, met):
 
 
 @numba.njit(cache=True, inline="always")
-def _all_goals_update(q, block, s, a, s2, options, v2, n2, met, met2, alpha, gamma):
-    """The update of every goal not met at the step's start (module docstring): row ``g * block + s``, action
-    ``a``, bootstrapping from row ``g * block + s2`` (leader at ``v2``, ``n2`` choices) unless ``met2[g]``."""
-    for g in range(met.shape[0]):
-        if met[g]:
-            continue
-        base = g * block
-        if met2[g]:
-            target = -1.0
-        else:
-            target = -1.0 + gamma * _row_max(q, base + s2, options, v2, n2)[0]
-        _td_update(q, base + s, a, target, alpha)
+def _all_goals_update(q, s, a, s2, options, v2, n2, met, met2, alpha, gamma, best):
+    """The update of every goal not met at the step's start (module docstring) in the training layout ``q[row,
+    action, goal]``: ``q[s, a, g]`` towards -1, plus ``gamma`` times the largest ``q[s2, b, g]`` over the ``n2``
+    choices ``options[v2, :n2]`` unless ``met2[g]``; ``best`` is scratch space of G values. (Loops over the goals
+    innermost, on contiguous memory, so that they vectorize.)"""
+    n_goals = met.shape[0]
+    first = options[v2, 0]
+    for g in range(n_goals):
+        best[g] = q[s2, first, g]
+    for i in range(1, n2):
+        b = options[v2, i]
+        for g in range(n_goals):
+            best[g] = max(best[g], q[s2, b, g])
+    for g in range(n_goals):
+        target = -1.0 if met2[g] else -1.0 + gamma * best[g]
+        rate = 0.0 if met[g] else alpha
+        q[s, a, g] += rate * (target - q[s, a, g])
 
 
 @numba.njit(cache=True)
@@ -179,12 +187,12 @@ def _goal_chunk(q, rule, task, goal_counts, goal_fractions, alphas, epsilons, fi
     levels = np.empty(m, dtype=np.int64)
     met = np.empty(n_goals, dtype=np.bool_)
     met2 = np.empty(n_goals, dtype=np.bool_)
+    best = np.empty(n_goals, dtype=np.float64)
     D, stay, move, options, n_options = task.D, task.stay, task.move, task.options, task.n_options
     n, level_table, sq_table, target_fractions = task.n, task.level_table, task.sq_table, task.target_fractions
     dense, table, starts, lookup, first_sum, unseen = (task.row_dense, task.row_table, task.row_starts,
                                                        task.row_lookup, task.row_first_sum, task.unseen)
     _, gamma, max_iterations, _, mask_noops, random_starts = rule
-    block = (unseen + 1) * m
     steps = 0
     e = first
     while e < last and steps < step_budget:
@@ -192,13 +200,14 @@ def _goal_chunk(q, rule, task, goal_counts, goal_fractions, alphas, epsilons, fi
         leader = uniform_int(m, rng)
         _start_counts(counts, task.initial, n, random_starts, rng)
         goal = uniform_int(n_goals, rng)
+        mine = q[:, :, goal]  # the episode's goal: the (rows * M, A) table its behaviour acts on
         _goals_met(counts, n, task.exact, goal_counts, goal_fractions, task.mu, met)
         k = 0
         if not met[goal]:
             observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
             group = level_group(levels, D, dense, table, starts, lookup, first_sum, unseen)
             s = group * m + leader
-            a = choose_action(q, goal * block + s, options, leader,
+            a = choose_action(mine, s, options, leader,
                               n_choices(n_options, leader, mask_noops, counts[leader] == 0), epsilon, rng)
             while True:
                 if a == stay:
@@ -212,10 +221,10 @@ def _goal_chunk(q, rule, task, goal_counts, goal_fractions, alphas, epsilons, fi
                 k += 1
                 s2 = group * m + leader
                 n2 = n_choices(n_options, leader, mask_noops, counts[leader] == 0)
-                _all_goals_update(q, block, s, a, s2, options, leader, n2, met, met2, alpha, gamma)
+                _all_goals_update(q, s, a, s2, options, leader, n2, met, met2, alpha, gamma, best)
                 if met2[goal] or k >= max_iterations:
                     break
-                a = choose_action(q, goal * block + s2, options, leader, n2, epsilon, rng)
+                a = choose_action(mine, s2, options, leader, n2, epsilon, rng)
                 met, met2 = met2, met
                 s = s2
         lengths[e] = k
@@ -246,7 +255,12 @@ def train_goals(
     fractions = levels / task.D
     rule = LearningRule.of(config)
 
-    def chunk(q, alphas, epsilons, episode, last, budget, rng, lengths):
-        return _goal_chunk(q, rule, arrays, counts, fractions, alphas, epsilons, episode, last, budget, rng, lengths)
+    g_count, rows, m, n_actions = goal_table_shape(task)
 
-    return run_chunks(chunk, task, config, goal_table_shape(task), progress, state, chunk_seconds, until)
+    def chunk(q, alphas, epsilons, episode, last, budget, rng, lengths):
+        return _goal_chunk(q.reshape(rows * m, n_actions, g_count), rule, arrays, counts, fractions, alphas,
+                           epsilons, episode, last, budget, rng, lengths)
+
+    result = run_chunks(chunk, task, config, (rows, m, n_actions, g_count), progress, state, chunk_seconds, until)
+    result.q = np.ascontiguousarray(result.q.transpose(3, 0, 1, 2))
+    return result
