@@ -189,6 +189,9 @@ def _parser() -> cli.ArgumentParser:
                         help="goal-conditioned policies: evaluate every start/target pair (all) or K pairs drawn "
                              "with --seed, against the optimum of each target; prints the mean, worst and "
                              "quantiles of the ratio (--method exact: one exact evaluation per target)")
+    parser.add_argument("--targets", type=cli.positive_int, metavar="T",
+                        help="with --pairs: keep to T targets drawn with --seed (all their starts with --pairs "
+                             "all: one optimum and one exact evaluation per target, the cheap sample at N=100)")
     parser.add_argument("--runs", type=cli.positive_int, default=1000, help="number of test runs")
     parser.add_argument("--max-iterations", type=cli.positive_int, default=1000, help="iteration cap per run")
     parser.add_argument("--seed", type=cli.non_negative_int, default=0, help="seed of the test runs")
@@ -216,7 +219,7 @@ def _pairs(text: str) -> int | str:
 
 def _main_pairs(args, policy: Policy) -> int:
     """``--pairs``: the pairs evaluation of a goal-conditioned policy on its own task (:mod:`robotherd.pairs`)."""
-    from robotherd.pairs import evaluate_pairs  # builds on this module
+    from robotherd.pairs import evaluate_pairs, summary_line  # builds on this module
 
     for flag in ("initial", "target", "agents", "beta", "D", "mu"):
         if getattr(args, flag) is not None:
@@ -231,17 +234,12 @@ def _main_pairs(args, policy: Policy) -> int:
     task = policy.task
     with cli.progress(unit="target", desc="targets", disable=False) as bar:
         result = evaluate_pairs(policy, args.pairs, seed=args.seed, method=args.method, cap=args.max_iterations,
-                                runs=args.runs, progress=bar.update)
+                                runs=args.runs, progress=bar.update, targets=args.targets)
     figures = result.summary(task.D)
     end = "exact targets" if task.exact else f"MSE < {task.mu:g}"
     print(f"{policy.path or policy}: goal-conditioned {policy.algorithm}, N={task.n_agents}, beta={task.beta}, "
           f"D={task.D}, {end}")
-    quantiles = ", ".join(f"{q}: {v:.4f}" for q, v in figures["quantiles"].items())
-    worst = figures["worst"]
-    print(f"{figures['pairs']} pairs over {figures['targets']} targets ({args.method}, {result.seconds:.1f} s): "
-          f"ratio to the optimum mean {figures['mean_ratio']:.4f}, quantiles {quantiles}; worst "
-          f"{worst['ratio']:.4f} from {worst['initial']} to {worst['target']} ({worst['mean']:.2f} against "
-          f"{worst['optimum']:.2f}); least P(T <= {args.max_iterations}) {figures['min_success']:.10f}")
+    print(summary_line(figures))
     if args.json:
         print(json.dumps(figures))
     return 0
@@ -250,6 +248,8 @@ def _main_pairs(args, policy: Policy) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     policy = load_policy(args.policy)
+    if args.targets is not None and args.pairs is None:
+        raise ValueError("--targets chooses the targets of --pairs: give --pairs all or --pairs K too")
     if args.pairs is not None:
         args.method = args.method or "exact"
         return _main_pairs(args, policy)

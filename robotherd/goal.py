@@ -35,11 +35,25 @@ Sampling design
     from the task's initial counts), the leader at a uniformly random vertex, and a goal drawn uniformly among the
     G (an episode whose start already meets it has length 0). It acts epsilon-greedily on the rows of its own goal
     (:func:`robotherd.tabular.choose_action`, the one-target trainer's rule and schedules of epsilon and alpha) and
-    ends at its goal or after ``max_iterations``. Uniform starts and goals give every pair the same chance; the
-    greedy part of the behaviour visits the states on the way to each target, exploration the others. The draws of
+    ends at its goal or after ``max_iterations``. Uniform starts and goals give every pair the same chance. With
+    :data:`GOAL_SETTINGS` (``--target any``'s defaults) epsilon is 1: the behaviour is uniformly random, the goal
+    only decides when an episode ends, and the visits stay near the uniform start distribution in episodes of at
+    most 25 iterations. The draws of
     an episode, in order: the leader (one uniform), the start (M-1 uniforms when random), the goal (one uniform),
     then those of the actions and the repulsion, all from one PCG64 generator, so a run stopped and resumed
     between chunks ends with the same table (:func:`robotherd.tabular.run_chunks`).
+
+Move closure
+    A move changes only the leader's vertex, deterministically, so Q-learning's fixed point for a move is known
+    from the Stays alone: ``Q(F, l, a) = -1 + gamma V(F, move[l, a])`` with ``V(F, l) = max(Q(F, l, Stay),
+    max_a Q(F, l, a))`` over the moves, a shortest-path recursion over the M leaders of one row group. Sampled
+    move entries reach it only slowly and, bootstrapping from the largest of noisy Stay values, sit above it; then
+    the greedy leaders of one distribution can all prefer a move and walk a cycle for ever (a trap). When training
+    ends, :func:`close_moves` writes every move's entry at that fixed point under the learnt Stay entries (the
+    leader's own motion, from the graph; nothing of the swarm's): the greedy leader then walks to the vertex whose
+    Stay is worth most net of the walk and stays, so no greedy path of moves is a cycle. (With D < N one row holds
+    several counts; a Stay masked in an empty cell of a level-0 vertex can still send the leader back.) The
+    training state is left as it was, so a resumed run ends with the same table.
 
 Untried actions: with ``q_init="optimistic"`` every entry starts at 0, above every return of the time reward, and
 the entries never updated are written at :meth:`robotherd.tabular.TrainConfig.untried_value` when training ends
@@ -54,16 +68,29 @@ import numba
 import numpy as np
 
 from robotherd import compositions
+from robotherd.graph import Graph
 from robotherd.sampling import uniform_int
 from robotherd.tabular import (TaskArrays, TrainConfig, TrainProgress, TrainResult, TrainState, _start_counts,
                                _check_table_size, LearningRule, MAX_TABLE_BYTES,
-                               choose_action, level_group, n_choices, observe_counts, run_chunks, table_shape,
+                               choose_action, level_group, n_choices, new_state, observe_counts, run_chunks,
+                               table_shape,
                                task_arrays)
 from robotherd.swarm import repel
 from robotherd.task import FRACTION_TOLERANCE, PAPER_TARGET, HerdingTask, counts_terminal, squared_error
 
-__all__ = ["check_goal_training", "default_target", "goal_counts", "goal_levels", "goal_of", "goal_offset", "goal_table_shape",
-           "n_goals", "train_goals"]
+__all__ = ["GOAL_SETTINGS", "check_goal_training", "close_moves", "default_target", "goal_counts", "goal_levels", "goal_of", "goal_offset",
+           "goal_table_shape", "n_goals", "new_goal_state", "train_goals"]
+
+
+GOAL_SETTINGS = dict(epsilon=1.0, epsilon_decay="none", episodes=1_200_000, max_iterations=25,
+                     alpha_decay="exponential", alpha_min=0.001, random_starts=1.0)
+"""What ``--target any`` changes in a recipe's settings, unless given explicitly (:mod:`robotherd.train`; with
+the ``robotherd`` recipe's alpha 0.3, gamma 0.999, time reward, optimistic table and masked no-op Stays): uniformly
+random behaviour (epsilon 1: all-goals Q-learning is off-policy, and every goal then sees every action tried),
+1.2 M episodes of at most 25 iterations from uniformly random starts (about 30 M steps; short episodes keep the
+visits near the uniform start distribution, so concentrated distributions are learnt as well as spread ones), and
+alpha decaying exponentially from 0.3 to 0.001 (the noise of the Stay entries, whose outcomes are random, is
+what sets a greedy choice wrong; a linear decay to 0.01 left 1% of the pairs trapped at N=10)."""
 
 
 def n_goals(D: int, m: int) -> int:
@@ -135,7 +162,7 @@ def check_goal_training(task: HerdingTask, config: TrainConfig) -> None:
                          f"{config.algo!r}: use --algo qlearning")
     if config.reward != "time":
         raise ValueError(f"training for any target takes the time reward (-1 per iteration); reward is "
-                         f"{config.reward!r}: use --reward time")
+                         f"{config.reward!r}: use --recipe robotherd (or --reward time)")
     if config.model != "dtmc":
         raise ValueError(f"training for any target runs on the count chain; model is {config.model!r}")
     goal_counts(task)
@@ -233,6 +260,42 @@ def _goal_chunk(q, rule, task, goal_counts, goal_fractions, alphas, epsilons, fi
     return e, steps
 
 
+def close_moves(q: np.ndarray, graph: Graph, gamma: float, untried: float) -> np.ndarray:
+    """The table with every move's entry replaced by its Bellman value under the learnt Stays (module docstring):
+    ``q[..., l, a] = -1 + gamma V(move[l, a])`` for the moves available at ``l``, with ``V(l) = max(Q(l, Stay),
+    max_a -1 + gamma V(move[l, a]))`` over the row group's leaders (M rounds of the shortest-path recursion; a
+    Stay still at ``untried`` counts as never there, and a group with no tried Stay keeps its moves). ``q`` has
+    shape ``(..., M, A)``; a new array is returned."""
+    q = np.array(q, dtype=np.float64)
+    stay, move, valid = graph.stay, graph.move, graph.valid
+    stays = np.where(q[..., stay] > untried, q[..., stay], -np.inf)  # (..., M)
+    values = stays.copy()
+    moves = [(leader, a) for leader in range(graph.n_vertices) for a in range(graph.n_actions)
+             if a != stay and valid[leader, a]]
+    for _ in range(graph.n_vertices):
+        walk = values.copy()
+        for leader, a in moves:
+            walk[..., leader] = np.maximum(walk[..., leader], -1.0 + gamma * values[..., move[leader, a]])
+        values = walk
+    for leader, a in moves:
+        closed = -1.0 + gamma * values[..., move[leader, a]]
+        q[..., leader, a] = np.where(np.isfinite(closed), closed, q[..., leader, a])
+    return q
+
+
+def _training_shape(task: HerdingTask) -> tuple[int, ...]:
+    """``(rows, M, A, G)``: the table's layout while training (module docstring)."""
+    g_count, rows, m, n_actions = goal_table_shape(task)
+    return rows, m, n_actions, g_count
+
+
+def new_goal_state(task: HerdingTask, config: TrainConfig) -> TrainState:
+    """The state before the first episode of :func:`train_goals` (:func:`robotherd.tabular.new_state` of its
+    training layout), after :func:`check_goal_training`."""
+    check_goal_training(task, config)
+    return new_state(task, config, _training_shape(task))
+
+
 def train_goals(
     task: HerdingTask,
     config: TrainConfig,
@@ -255,12 +318,12 @@ def train_goals(
     fractions = levels / task.D
     rule = LearningRule.of(config)
 
-    g_count, rows, m, n_actions = goal_table_shape(task)
+    rows, m, n_actions, g_count = shape = _training_shape(task)
 
     def chunk(q, alphas, epsilons, episode, last, budget, rng, lengths):
         return _goal_chunk(q.reshape(rows * m, n_actions, g_count), rule, arrays, counts, fractions, alphas,
                            epsilons, episode, last, budget, rng, lengths)
 
-    result = run_chunks(chunk, task, config, (rows, m, n_actions, g_count), progress, state, chunk_seconds, until)
-    result.q = np.ascontiguousarray(result.q.transpose(3, 0, 1, 2))
+    result = run_chunks(chunk, task, config, shape, progress, state, chunk_seconds, until)
+    result.q = close_moves(result.q.transpose(3, 0, 1, 2), task.graph, config.gamma, config.untried_value())
     return result

@@ -8,7 +8,10 @@ leader uniform too) and their ratio.
 
 Pairs: ``"all"`` is every goal with every start that does not meet it (286 x 285 on the 2x2 grid at N = D = 10);
 an integer K draws K pairs with a seeded generator, each a goal uniform among the G and a start uniform among the
-compositions of N that do not meet it (without replacement, so K is at most the number of pairs).
+compositions of N that do not meet it (without replacement, so K is at most the number of pairs). ``targets=T``
+first draws T of the goals (uniformly, without replacement, with the same generator) and keeps to them: at
+N = 100, where the optimum of one target takes about a minute and its exact evaluation gives every start at once,
+``"all"`` with a few targets is the cheap large sample (176,851 starts each).
 
 Methods: ``exact`` evaluates the policy for each goal once, from every start at once
 (:func:`robotherd.exact.evaluate_starts`); ``montecarlo`` runs ``runs`` test runs from each pair's start
@@ -31,7 +34,7 @@ from robotherd.optimal import CompositionSpace, solve, stay_transitions
 from robotherd.policy import Policy
 from robotherd.task import HerdingTask
 
-__all__ = ["QUANTILES", "PairsEvaluation", "evaluate_pairs", "pair_task", "sample_pairs"]
+__all__ = ["QUANTILES", "PairsEvaluation", "evaluate_pairs", "pair_task", "sample_pairs", "summary_line"]
 
 QUANTILES = (0.0, 0.1, 0.5, 0.9, 0.99, 1.0)
 """The quantiles of the ratio a summary reports (numpy's linear interpolation)."""
@@ -87,9 +90,10 @@ class PairsEvaluation:
 def pair_task(task: HerdingTask, goal: int, initial_counts=None) -> HerdingTask:
     """``task`` with goal ``goal``'s target, from ``initial_counts`` (default its own start)."""
     target = goal_levels(task.D, task.n_vertices)[goal] / task.D
-    initial = task.initial if initial_counts is None else tuple(np.asarray(initial_counts) / task.n_agents)
-    return HerdingTask(task.graph, task.beta, task.n_agents, initial, tuple(target.tolist()), task.D, task.mu,
-                       task.exact)
+    if initial_counts is None:
+        return task.with_target(target)
+    return HerdingTask(task.graph, task.beta, task.n_agents, tuple(np.asarray(initial_counts) / task.n_agents),
+                       tuple(target.tolist()), task.D, task.mu, task.exact)
 
 
 def _meets(task: HerdingTask, space: CompositionSpace, goal: int) -> np.ndarray:
@@ -97,15 +101,26 @@ def _meets(task: HerdingTask, space: CompositionSpace, goal: int) -> np.ndarray:
     return pair_task(task, goal).terminal_mask(space.counts)
 
 
-def sample_pairs(task: HerdingTask, pairs: int | str, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """``(start ranks, goals)`` of the pairs (module docstring): ``"all"`` or K drawn with ``seed``; sorted by goal.
+def sample_pairs(task: HerdingTask, pairs: int | str, seed: int = 0,
+                 targets: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(start ranks, goals)`` of the pairs (module docstring): ``"all"`` or K drawn with ``seed``, among
+    ``targets`` goals drawn first (None: every goal); sorted by goal.
 
     Raises:
-        ValueError: a K that is not a positive integer or exceeds the number of pairs.
+        ValueError: a K or a number of targets that is not a positive integer or exceeds what there is.
     """
     space = CompositionSpace.build(task.n_agents, task.n_vertices)
     g_count = n_goals(task.D, task.n_vertices)
-    met = np.array([_meets(task, space, g) for g in range(g_count)])  # (G, S)
+    rng = np.random.default_rng(seed)
+    chosen_goals = np.arange(g_count)
+    if targets is not None:
+        if isinstance(targets, bool) or not isinstance(targets, (int, np.integer)) or not 1 <= targets <= g_count:
+            raise ValueError(f"targets is {targets!r}; it must be an integer in 1..{g_count} (the targets of D="
+                             f"{task.D})")
+        chosen_goals = np.sort(rng.choice(g_count, size=targets, replace=False))
+    met = np.ones((g_count, space.size), dtype=bool)  # goals left out: as if every start met them
+    for g in chosen_goals:
+        met[g] = _meets(task, space, int(g))
     if pairs == "all":
         goals, starts = np.nonzero(~met)
         return starts.astype(np.int64), goals.astype(np.int64)
@@ -113,10 +128,9 @@ def sample_pairs(task: HerdingTask, pairs: int | str, seed: int = 0) -> tuple[np
     if isinstance(pairs, bool) or not isinstance(pairs, (int, np.integer)) or not 1 <= pairs <= total:
         raise ValueError(f"pairs is {pairs!r}; it must be 'all' or an integer in 1..{total} (the pairs of N="
                          f"{task.n_agents}, D={task.D})")
-    rng = np.random.default_rng(seed)
     chosen: set[tuple[int, int]] = set()
     while len(chosen) < pairs:
-        goal = int(rng.integers(g_count))
+        goal = int(chosen_goals[rng.integers(chosen_goals.size)])
         free = np.flatnonzero(~met[goal])
         chosen.add((goal, int(free[rng.integers(free.size)])))
     goals, starts = np.array(sorted(chosen), dtype=np.int64).T
@@ -124,9 +138,11 @@ def sample_pairs(task: HerdingTask, pairs: int | str, seed: int = 0) -> tuple[np
 
 
 def evaluate_pairs(policy: Policy, pairs: int | str = "all", seed: int = 0, method: str = "exact", cap: int = 1000,
-                   runs: int = 1000, progress: Callable[[int], object] | None = None) -> PairsEvaluation:
-    """Evaluate a goal-conditioned ``policy`` on its own task's N, beta and terminal rule over ``pairs``
-    (module docstring); ``progress`` is called with the number of goals just done.
+                   runs: int = 1000, progress: Callable[[int], object] | None = None,
+                   targets: int | None = None) -> PairsEvaluation:
+    """Evaluate a goal-conditioned ``policy`` on its own task's N, beta and terminal rule over ``pairs`` among
+    ``targets`` goals (:func:`sample_pairs`; module docstring); ``progress`` is called with the number of goals
+    just done.
 
     Raises:
         ValueError: a policy that is not goal-conditioned, an unknown method, bad pairs.
@@ -138,7 +154,7 @@ def evaluate_pairs(policy: Policy, pairs: int | str = "all", seed: int = 0, meth
         raise ValueError(f"method is {method!r}; choose one of {', '.join(METHODS)}")
     start_time = time.perf_counter()
     task = policy.task
-    start_ranks, goals = sample_pairs(task, pairs, seed)
+    start_ranks, goals = sample_pairs(task, pairs, seed, targets)
     space = CompositionSpace.build(task.n_agents, task.n_vertices)
     transitions = stay_transitions(space, task.rates) if method == "exact" else None
     means = np.empty(goals.size)
@@ -162,3 +178,16 @@ def evaluate_pairs(policy: Policy, pairs: int | str = "all", seed: int = 0, meth
             progress(1)
     return PairsEvaluation(space.counts[start_ranks].copy(), goals, means, success, optima, method, int(cap),
                            time.perf_counter() - start_time)
+
+
+def summary_line(figures: dict) -> str:
+    """:meth:`PairsEvaluation.summary` in one line: pairs, the ratio's mean and quantiles, the worst pair, the
+    least success."""
+    quantiles = ", ".join(f"{q}: {v:.4f}" for q, v in figures["quantiles"].items())
+    worst = figures["worst"]
+    least = figures["min_success"]
+    success = f"1 - {1 - least:.2g}" if 0.999 < least < 1 else f"{least:.6f}"
+    return (f"{figures['pairs']} pairs over {figures['targets']} targets ({figures['method']}, "
+            f"{figures['seconds']:.1f} s): ratio to the optimum mean {figures['mean_ratio']:.4f}, quantiles "
+            f"{quantiles}; worst {worst['ratio']:.4f} from {worst['initial']} to {worst['target']} "
+            f"({worst['mean']:.2f} against {worst['optimum']:.2f}); least P(T <= {figures['cap']}) {success}")

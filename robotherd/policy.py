@@ -199,9 +199,7 @@ class Policy:
             return self
         goal = goal_of(t, self.task.D)
         exact = goal_levels(self.task.D, self.task.n_vertices)[goal] / self.task.D  # the multiples of 1/D exactly
-        base = self.task
-        task = HerdingTask(base.graph, base.beta, base.n_agents, base.initial, tuple(exact.tolist()), base.D,
-                           base.mu, base.exact)
+        task = self.task.with_target(exact)
         metadata = self.metadata | {"goal_conditioned": False, "task": task.to_dict()}
         return Policy(self.q[goal], task, metadata, self.path, self.mask_noops)
 

@@ -14,9 +14,9 @@ trained table.
 
 ``--target any`` trains one goal-conditioned table for every target the discretization expresses (fractions in
 multiples of 1/D; :mod:`robotherd.goal`: Q-learning with all-goals updates, episodes from uniformly random starts
-and targets, so ``--random-starts`` defaults to 1 there); the policy file records ``goal_conditioned`` and
-``python -m robotherd.evaluate --pairs`` measures it. It needs ``--algo qlearning`` and the time reward
-(``--recipe robotherd``); ``--curve`` is for one target.
+and targets, with the settings of :data:`robotherd.goal.GOAL_SETTINGS` in place of the recipe's unless given);
+the policy file records ``goal_conditioned`` and ``python -m robotherd.evaluate --pairs`` measures it. It needs
+``--algo qlearning`` and the time reward (``--recipe robotherd``); ``--curve`` is for one target.
 
 ``--model meanfield`` trains on the deterministic mean-field model instead of the DTMC (the policy file records
 ``model`` in its training settings); the policy is still for the count-based chain and evaluates on it.
@@ -41,7 +41,7 @@ from pathlib import Path
 
 from robotherd import cli, files
 from robotherd.curve import curve_png, curve_point, write_curve
-from robotherd.goal import check_goal_training, default_target, goal_table_shape, train_goals
+from robotherd.goal import GOAL_SETTINGS, default_target, new_goal_state, train_goals
 from robotherd.graph import grid
 from robotherd.policy import save_policy
 from robotherd.tabular import (ALGORITHMS, DECAYS, DYNAMICS, INITIAL_VALUES, RECIPES, REWARDS, TrainProgress,
@@ -59,8 +59,9 @@ _TUNABLE = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "episod
 
 
 def _both(name: str) -> str:
-    """``(paper: X, robotherd: Y)`` for an option's help."""
-    return f"(paper: {getattr(_PAPER, name)}, robotherd: {_ROBOTHERD.get(name, getattr(_PAPER, name))})"
+    """``(paper: X, robotherd: Y[, --target any: Z])`` for an option's help."""
+    goal = f", --target any: {GOAL_SETTINGS[name]}" if name in GOAL_SETTINGS else ""
+    return f"(paper: {getattr(_PAPER, name)}, robotherd: {_ROBOTHERD.get(name, getattr(_PAPER, name))}{goal})"
 
 
 def _parser() -> cli.ArgumentParser:
@@ -144,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                        args.D, args.mu, args.exact)
     given = {name: getattr(args, name) for name in _TUNABLE if getattr(args, name) is not None}
     if goals:
-        given.setdefault("random_starts", 1.0)
+        given = GOAL_SETTINGS | given
     config = recipe_config(args.recipe, algo=args.algo, seed=args.seed, model=args.model, **given)
     if args.plot and args.curve is None:
         raise ValueError("--plot draws the learning curve: give --curve FILE.csv too")
@@ -157,10 +158,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         files.check_output(args.curve, "--curve", (".csv",))
     checkpoint = checkpoint_path(args.out)
     # the table is checked against its size limit and made before the progress bar shows
-    if goals:  # refused settings exit before anything is made
-        check_goal_training(task, config)
-    shape = goal_table_shape(task) if goals else None
-    state = load_checkpoint(checkpoint, task, config, goals) if args.resume else new_state(task, config, shape)
+    if args.resume:
+        state = load_checkpoint(checkpoint, task, config, goals)
+    else:  # refused settings exit here, before the bar shows
+        state = new_goal_state(task, config) if goals else new_state(task, config)
     # The handlers are in place before the bar shows: once "episode" is on stderr, a signal is a clean stop.
     with cli.deferred_interrupts() as received, cli.progress(config.episodes, "episode", config.algo, args.quiet,
                                                              state.episode) as bar:

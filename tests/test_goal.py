@@ -1,14 +1,14 @@
 """Goal-conditioned training (all-goals Q-learning), its policy files, targets, and the pairs evaluation."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from robotherd import cli, evaluate, train
 from robotherd.exact import evaluate_exact, evaluate_starts
-from robotherd.goal import goal_counts, goal_levels, goal_of, goal_table_shape, n_goals, train_goals
+from robotherd.goal import GOAL_SETTINGS, close_moves, goal_counts, goal_levels, goal_of, goal_table_shape, n_goals, train_goals
+from robotherd.graph import grid
 from robotherd.pairs import evaluate_pairs, sample_pairs
 from robotherd.policy import load_policy, save_policy
 from robotherd.tabular import recipe_config
@@ -49,6 +49,22 @@ def test_every_pair_is_reached_near_the_optimum(policy):
     summary = result.summary(SMALL.D)
     assert summary["mean_ratio"] < 1.02 and summary["quantiles"]["1"] < 1.25, summary
     assert summary["min_success"] > 1 - 1e-9
+
+
+def test_the_move_closure_breaks_move_cycles():
+    graph = grid(2, 2)  # vertices 0 1 / 2 3; Stay is action 4
+    q = np.full((1, 4, 5), -1001.0)
+    q[0, :, 4] = [-10.0, -1001.0, -13.0, -12.5]  # vertex 1's Stay never tried
+    for leader, a in ((0, 1), (1, 3), (3, 2), (2, 1)):  # a cycle of moves 0 -> 1 -> 3 -> 2 -> 0 worth more
+        q[0, leader, a] = -5.0
+    closed = close_moves(q, graph, 0.999, -1001.0)[0]
+    assert np.array_equal(closed[:, 4], q[0, :, 4])  # the Stays are kept
+    available = np.where(graph.valid, closed, -np.inf)
+    one = -1 + 0.999 * -10.0  # stay at 0, or walk there: one move, two moves (beats the Stay of -12.5 at 3)
+    assert np.allclose(available.max(axis=1), [-10.0, one, one, -1 + 0.999 * one])
+    greedy = available.argmax(axis=1)
+    assert greedy[0] == 4 and graph.move[1, greedy[1]] == 0 and graph.move[2, greedy[2]] == 0
+    assert graph.move[3, greedy[3]] in (1, 2)  # one move from a vertex next to 0: no cycle is left
 
 
 def test_resumed_training_gives_the_same_table(trained):
@@ -120,32 +136,40 @@ def test_sampled_pairs_are_seeded_distinct_and_not_at_their_target():
     assert not np.any(starts == goals) and counts.shape[0] == 35
     with pytest.raises(ValueError, match=r"1\.\.1190"):
         sample_pairs(SMALL, 2000)
+    starts, goals = sample_pairs(SMALL, "all", seed=3, targets=3)  # three targets, each from its 34 other starts
+    assert np.unique(goals).size == 3 and goals.size == 3 * 34
+    assert set(sample_pairs(SMALL, 20, seed=3, targets=3)[1].tolist()) <= set(goals.tolist())
 
 
-def _run(module, *args):
-    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=120)
+def _run(capsys, module, *args):
+    """Run a command in this process: ``(status, stdout, stderr)``."""
+    status = cli.run(module.main, module.PROG, list(args))
+    out, err = capsys.readouterr()
+    return status, out, err
 
 
-def test_command_lines(policy, tmp_path):
-    done = _run("robotherd.evaluate", "--policy", str(policy.path), "--pairs", "30", "--seed", "1", "--json")
-    assert done.returncode == 0, done.stderr
-    figures = json.loads(done.stdout.strip().splitlines()[-1])
+def test_command_lines(policy, tmp_path, capsys):
+    status, out, err = _run(capsys, evaluate, "--policy", str(policy.path), "--pairs", "30", "--seed", "1", "--json")
+    assert status == 0, err
+    figures = json.loads(out.strip().splitlines()[-1])
     assert figures["pairs"] == 30 and figures["method"] == "exact" and figures["mean_ratio"] < 1.05
-    done = _run("robotherd.evaluate", "--policy", str(policy.path), "--initial", "1,0,0,0", "--target",
-                "0,0.5,0.5,0", "--method", "exact", "--optimum", "--json")
-    assert done.returncode == 0, done.stderr
-    assert json.loads(done.stdout.strip().splitlines()[-1])["ratio"] < 1.05
+    status, out, err = _run(capsys, evaluate, "--policy", str(policy.path), "--initial", "1,0,0,0", "--target",
+                            "0,0.5,0.5,0", "--method", "exact", "--optimum", "--json")
+    assert status == 0, err
+    assert json.loads(out.strip().splitlines()[-1])["ratio"] < 1.05
     for args, word in (([], "give --target"), (["--target", "0,0.3,0.7,0"], "multiple of 1/4"),
-                       (["--pairs", "3", "--agents", "8"], "leave out --agents")):
-        done = _run("robotherd.evaluate", "--policy", str(policy.path), *args)
-        assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1 and word in done.stderr
-    done = _run("robotherd.evaluate", "--policy", "sarsa", "--pairs", "3")
-    assert done.returncode == 2 and "goal-conditioned" in done.stderr
+                       (["--pairs", "3", "--agents", "8"], "leave out --agents"),
+                       (["--targets", "3"], "give --pairs")):
+        status, out, err = _run(capsys, evaluate, "--policy", str(policy.path), *args)
+        assert status == 2 and len(err.strip().splitlines()) == 1 and word in err, err
+    status, _, err = _run(capsys, evaluate, "--policy", "sarsa", "--pairs", "3")
+    assert status == 2 and "goal-conditioned" in err
     out = tmp_path / "any.npz"
     common = ["--recipe", "robotherd", "--agents", "4", "--D", "4", "--exact", "--initial", "1,0,0,0",
               "--target", "any", "--episodes", "300", "--quiet", "--out", str(out)]
-    done = _run("robotherd.train", "--algo", "sarsa", *common)
-    assert done.returncode == 2 and "--algo qlearning" in done.stderr
-    done = _run("robotherd.train", "--algo", "qlearning", *common)
-    assert done.returncode == 0, done.stderr
-    assert load_policy(out).goal_conditioned
+    status, _, err = _run(capsys, train, "--algo", "sarsa", *common)
+    assert status == 2 and "--algo qlearning" in err
+    status, _, err = _run(capsys, train, "--algo", "qlearning", *common)
+    assert status == 0, err
+    made = load_policy(out)
+    assert made.goal_conditioned and made.metadata["training"]["epsilon"] == GOAL_SETTINGS["epsilon"]
