@@ -347,3 +347,23 @@ def test_a_bad_target_option_is_a_value_error_naming_it(target, message):
 def test_the_goal_env_takes_no_reward_argument():
     with pytest.raises(ValueError, match="reward is 'paper'; the goal env takes no reward argument"):
         HerdingGoalEnv(reward="paper")
+
+
+def test_the_shipped_goal_conditioned_leader_reaches_every_drawn_target():
+    from robotherd.policy import load_policy
+
+    policy = load_policy("any-target")
+    env = gym.make(robotherd.GOAL_ENV_ID, n_agents=10, exact=True)
+    rng = np.random.default_rng(0)
+    for seed in range(30):
+        obs, info = env.reset(seed=seed)
+        target = np.rint(obs["desired_goal"] * 10).astype(int)  # the goal as robot counts, as Policy.act takes it
+        episode_return = 0.0
+        for k in range(1, 1001):
+            action, _ = policy.act(info["counts"], info["leader"], rng=rng, target=target)
+            obs, reward, terminated, truncated, info = env.step(action)
+            episode_return += reward
+            if terminated or truncated:
+                break
+        assert terminated and info["counts"].tolist() == target.tolist(), seed
+        assert episode_return == -(k - 1)  # -1 for each iteration short of the target, 0 for the one that reaches it
