@@ -81,6 +81,7 @@ import numpy as np
 
 from robotherd.compositions import LevelIndex, level_row
 from robotherd.files import NPZ_READ_ERRORS, atomic_savez
+from robotherd.planning import plan_moves
 from robotherd.sampling import uniform_int
 from robotherd.swarm import mean_field_step_inplace, repel
 from robotherd.task import REWARDS, HerdingTask, counts_terminal, level, squared_error
@@ -185,6 +186,10 @@ class TrainConfig:
             the states a test from another start meets; the leader starts uniformly either way.
         mask_noops: Stay in a cell without followers changes nothing, so it is left out of the choices (as a move
             off the grid is): in training, and wherever the policy acts (:attr:`robotherd.policy.Policy.mask_noops`).
+        plan_moves: the table :func:`train` returns has its move values recomputed from its Stay values
+            (:func:`robotherd.planning.plan_moves`: moves are deterministic and cost one iteration, so walking is
+            a shortest-path problem inside a row group), which makes every greedy walk of moves end with a Stay
+            on a cell holding followers: no move-only cycle. Needs the time reward and gamma < 1.
     """
 
     algo: str = "sarsa"
@@ -203,6 +208,7 @@ class TrainConfig:
     q_init: str = "zero"
     random_starts: float = 0.0
     mask_noops: bool = False
+    plan_moves: bool = False
 
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
@@ -246,8 +252,12 @@ class TrainConfig:
         if self.q_init == "optimistic" and self.reward != "time":
             raise ValueError("q_init is 'optimistic' with the paper reward; it needs reward 'time' (a paper-reward "
                              "entry can stay 0 when updated, so untried ones could not be told apart)")
-        if not isinstance(self.mask_noops, (bool, np.bool_)):
-            raise ValueError(f"mask_noops is {self.mask_noops!r}; it must be True or False")
+        for name in ("mask_noops", "plan_moves"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} is {getattr(self, name)!r}; it must be True or False")
+        if self.plan_moves and (self.reward != "time" or self.gamma >= 1):
+            raise ValueError(f"plan_moves needs reward 'time' and gamma < 1 (a move then costs exactly one "
+                             f"iteration), not reward {self.reward!r} with gamma={self.gamma!r}")
 
     def epsilons(self) -> np.ndarray:
         """Epsilon of each episode, shape (episodes,).
@@ -283,10 +293,11 @@ class TrainConfig:
 
 RECIPES: dict[str, dict] = {
     "paper": dict(alpha=0.3, gamma=0.9, epsilon=0.1, epsilon_decay="none", episodes=5000, max_iterations=5000,
-                  reward="paper", alpha_decay="none", q_init="zero", random_starts=0.0, mask_noops=False),
+                  reward="paper", alpha_decay="none", q_init="zero", random_starts=0.0, mask_noops=False,
+                  plan_moves=False),
     "robotherd": dict(alpha=0.3, gamma=0.999, epsilon=0.3, epsilon_decay="linear", epsilon_min=0.0,
                       episodes=1_000_000, max_iterations=1000, reward="time", alpha_decay="linear", alpha_min=0.01,
-                      q_init="optimistic", random_starts=0.5, mask_noops=True),
+                      q_init="optimistic", random_starts=0.5, mask_noops=True, plan_moves=True),
 }
 """Named sets of :class:`TrainConfig` values (:func:`recipe_config`). ``paper``: the paper's section 3 (the
 defaults). ``robotherd``: the recommended one, by exact evaluation near the optimum (README): the time reward
@@ -954,7 +965,10 @@ def run_chunks(chunk: Callable, task: HerdingTask, config: TrainConfig, shape: t
     table = q
     if config.q_init == "optimistic":  # the entries never updated are still exactly 0 (TrainConfig.untried_value)
         table = np.where(q == 0.0, config.untried_value(), q)
-    return TrainResult(table.reshape(shape), steps, episode, seconds, lengths[:episode].copy(),
+    table = table.reshape(shape)
+    if config.plan_moves:
+        table = plan_moves(table, table_index(task, config.model).levels(), task.graph, config.gamma)
+    return TrainResult(table, steps, episode, seconds, lengths[:episode].copy(),
                        episode >= config.episodes, final)
 
 

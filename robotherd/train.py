@@ -54,7 +54,7 @@ PROG = "python -m robotherd.train"
 _PAPER = recipe_config("paper")
 _ROBOTHERD = RECIPES["robotherd"]
 _TUNABLE = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "episodes", "max_iterations", "reward",
-            "alpha_decay", "alpha_min", "q_init", "random_starts", "mask_noops")
+            "alpha_decay", "alpha_min", "q_init", "random_starts", "mask_noops", "plan_moves")
 """The settings a recipe gives and an explicit option overrides."""
 
 
@@ -116,6 +116,9 @@ def _parser() -> cli.ArgumentParser:
     p.add_argument("--mask-noops", action=argparse.BooleanOptionalAction,
                    help=f"leave Stay in an empty cell out of the choices, in training and acting "
                         f"{_both('mask_noops')}")
+    p.add_argument("--plan-moves", action=argparse.BooleanOptionalAction,
+                   help=f"recompute the written table's move values from its Stay values (shortest walks inside a "
+                        f"row group), so no greedy walk of moves loops; needs --reward time {_both('plan_moves')}")
     p.add_argument("--seed", type=cli.non_negative_int, default=_PAPER.seed, help="seed of the run's generator")
     p.add_argument("--out", type=Path, required=True, metavar="PATH",
                    help=f"policy file to write (.npz), checked before training; {files.FOLDERS_CREATED}")
