@@ -16,9 +16,11 @@ terminal states removed. Then
 
 exactly (for the binomial terms below the optimum's threshold, 1e-15, which are dropped: their mass counts as
 terminated). The push stops early once the live mass is below ``tol`` (default 1e-15): the terms left add at most
-``cap * tol`` iterations. A *trapped* state is one in the support of some ``p_k`` (reachable from the start within
-the cap) from which no path of ``P_pi`` with positive probability leads to the terminal set: the policy never
-terminates from it. They are found by a backward search on the support of ``P_pi`` from the terminal set.
+``cap * tol`` iterations. A *trapped* state is one reachable from the start (some path of ``P_pi`` with positive
+probability leads there without meeting the terminal set, however long) from which no such path leads to the
+terminal set: the policy never terminates from it. They are found by a forward search on the support of
+``P_pi`` from the start and a backward one from the terminal set, each to its fixed point
+(:func:`trapped_states`, also what :mod:`robotherd.sweep` reports).
 
 **Every start at once** (:func:`evaluate_starts`): the same figures from each state ``(n, l)`` as start, by the
 backward recursion on the live states (``P_pi`` applied to columns instead of pushing rows)::
@@ -48,8 +50,8 @@ from robotherd.policy import Policy
 from robotherd.tabular import count_rows
 from robotherd.task import HerdingTask
 
-__all__ = ["ExactEvaluation", "StartEvaluation", "evaluate_exact", "evaluate_starts", "greedy_weights",
-           "stuck_states"]
+__all__ = ["ExactEvaluation", "StartEvaluation", "Traps", "evaluate_exact", "evaluate_starts", "greedy_weights",
+           "stuck_states", "trapped_states"]
 
 DEFAULT_TOL = 1e-15
 """Live mass below which the forward push stops (the terms left add at most ``cap * tol`` iterations)."""
@@ -64,7 +66,7 @@ class ExactEvaluation:
         success_rate: ``P(T <= cap)``.
         cap: the iteration cap.
         trapped_states: reachable states ``(n, l)`` from which the policy never terminates.
-        reachable_states: states ``(n, l)`` reached with positive probability within the cap.
+        reachable_states: non-terminal states ``(n, l)`` reached with positive probability.
         pushes: steps of the distribution computed (fewer than ``cap`` when the live mass fell below ``tol``).
         seconds: wall time, building the transitions included (s).
         max_dropped: the largest probability a Stay transition's row dropped below the threshold.
@@ -186,6 +188,62 @@ def _can_terminate(weights: np.ndarray, terminal: np.ndarray, move: np.ndarray, 
         good = new
 
 
+def _reachable(weights: np.ndarray, start: np.ndarray, terminal: np.ndarray, move: np.ndarray, stay: int,
+               transposed, active) -> np.ndarray:
+    """``(M, S)`` bool: the non-terminal states a path of positive probability under the policy reaches from the
+    ``start`` states (``(M, S)`` bool) before the terminal set (a forward search, to its fixed point)."""
+    m, n_actions = move.shape
+    support = weights > 0
+    seen = start & ~terminal[None, :]
+    frontier = seen
+    while frontier.any():
+        new = np.zeros_like(seen)
+        for leader in range(m):
+            for a in range(n_actions):
+                if not active[leader][a]:
+                    continue
+                x = frontier[leader] & support[leader, a]
+                if not x.any():
+                    continue
+                if a == stay:
+                    y = x.astype(np.float64)
+                    for factor in transposed[leader]:
+                        y = factor @ y
+                    new[leader] |= y > 0
+                else:
+                    new[move[leader, a]] |= x
+        frontier = new & ~seen & ~terminal[None, :]
+        seen |= frontier
+    return seen
+
+
+@dataclass(frozen=True)
+class Traps:
+    """What :func:`trapped_states` finds: ``trapped`` of the ``reachable`` non-terminal states ``(n, l)``."""
+
+    trapped: int
+    reachable: int
+
+
+def _traps(weights, start, terminal, graph, transitions, transposed, active) -> Traps:
+    seen = _reachable(weights, start, terminal, graph.move, graph.stay, transposed, active)
+    trapped = seen & ~_can_terminate(weights, terminal, graph.move, graph.stay, transitions, active)
+    return Traps(int(trapped.sum()), int(seen.sum()))
+
+
+def _start(task: HerdingTask, space: CompositionSpace, terminal: np.ndarray) -> np.ndarray:
+    """``(M, S)``: the protocol's start distribution, the task's counts with the leader uniform (none when the
+    counts are terminal)."""
+    p = np.zeros((task.n_vertices, space.size))
+    p[:, int(space.rank(task.initial_counts))] = 1.0 / task.n_vertices
+    p[:, terminal] = 0.0
+    return p
+
+
+def _transposed(transitions: StayTransitions) -> list:
+    return [[factor.T.tocsr() for factor in factors] for factors in transitions.factors]
+
+
 def _apply_policy(x: np.ndarray, weights: np.ndarray, move: np.ndarray, stay: int, transitions: StayTransitions,
                   active) -> np.ndarray:
     """``P_pi x`` for ``x`` over the states, ``(M, S)`` leader-major: the expectation of ``x`` after one step of the
@@ -245,6 +303,16 @@ def evaluate_starts(policy: Policy, task: HerdingTask | None = None, cap: int = 
                            time.perf_counter() - start_time)
 
 
+def trapped_states(policy: Policy, task: HerdingTask | None = None,
+                   transitions: StayTransitions | None = None) -> Traps:
+    """The reachable and the trapped states of ``policy`` on ``task`` (default its own) from the protocol's
+    start (module docstring), without the push of the distribution: the count :func:`evaluate_exact` reports;
+    the arguments and errors are its own."""
+    task, transitions, terminal, weights, active = _prepared(policy, task, 1, transitions)
+    return _traps(weights, _start(task, transitions.space, terminal) > 0, terminal, task.graph, transitions,
+                  _transposed(transitions), active)
+
+
 def evaluate_exact(policy: Policy, task: HerdingTask | None = None, cap: int = 1000, tol: float = DEFAULT_TOL,
                    transitions: StayTransitions | None = None) -> ExactEvaluation:
     """Evaluate ``policy`` exactly on ``task`` (default its own) with the protocol's start and ``cap``
@@ -262,25 +330,18 @@ def evaluate_exact(policy: Policy, task: HerdingTask | None = None, cap: int = 1
     """
     start_time = time.perf_counter()
     task, transitions, terminal, weights, active = _prepared(policy, task, cap, transitions)
-    space = transitions.space
     graph = task.graph
-    m = graph.n_vertices
-    transposed = [[factor.T.tocsr() for factor in factors] for factors in transitions.factors]
-    p = np.zeros((m, space.size))
-    start = int(space.rank(task.initial_counts))
-    if not terminal[start]:
-        p[:, start] = 1.0 / m
-    seen = p > 0
+    transposed = _transposed(transitions)
+    p = _start(task, transitions.space, terminal)
+    traps = _traps(weights, p > 0, terminal, graph, transitions, transposed, active)
     mean, pushes = 0.0, 0
     live = float(p.sum())
     while pushes < cap and live >= tol:
         mean += live
         p = _push(p, weights, graph.move, graph.stay, transposed, active)
         p[:, terminal] = 0.0
-        seen |= p > 0
         live = float(p.sum())
         pushes += 1
-    trapped = seen & ~_can_terminate(weights, terminal, graph.move, graph.stay, transitions, active)
-    return ExactEvaluation(mean=mean, success_rate=1.0 - live, cap=int(cap), trapped_states=int(trapped.sum()),
-                           reachable_states=int(seen.sum()), pushes=pushes,
+    return ExactEvaluation(mean=mean, success_rate=1.0 - live, cap=int(cap), trapped_states=traps.trapped,
+                           reachable_states=traps.reachable, pushes=pushes,
                            seconds=time.perf_counter() - start_time, max_dropped=transitions.max_dropped)

@@ -373,12 +373,14 @@ def report_markdown(data: Mapping[str, Sequence[dict]]) -> str:
                   f"Medians range {medians[0]:g}..{medians[-1]:g} iterations (middle value "
                   f"{medians[len(medians) // 2]:g})" + (", so most means here are set by the runs that hit the cap."
                                                        if success < 0.9 else "."), ""]
-        traps = sorted({r["job"]: r["trapped_states"] for r in rows if "trapped_states" in r}.values())
+        traps = sorted({(r["job"], r["test_n"]): r["trapped_states"] for r in rows
+                        if r.get("trapped_states") is not None}.values())
         if traps:
-            lines += [(f"{sum(t > 0 for t in traps)} of its {len(traps)} policies have *trapped states*, where the "
-                       "greedy actions, each a move by a strict maximum among the cell's available actions, lead "
-                       "around a cycle of cells without a Stay, so a test run that enters one never ends "
-                       f"(median {traps[len(traps) // 2]}, at most {traps[-1]} such states per policy)."), ""]
+            lines += [(f"{sum(t > 0 for t in traps)} of its {len(traps)} tested policies (N <= 100) have *trapped "
+                       "states*: states the greedy policy reaches from the start with positive probability and "
+                       "from which it never reaches the target (exact, on the count chain: "
+                       "`robotherd.exact.trapped_states`), "
+                       f"median {traps[len(traps) // 2]}, at most {traps[-1]} per tested policy."), ""]
         lines += _claims(checks)
         lines += ["", "<details><summary>all points</summary>", "", _points(name, data[name]), "", "</details>", ""]
     if not data:

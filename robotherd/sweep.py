@@ -38,7 +38,9 @@ Files, under the output folder ``OUT`` (results may go elsewhere with ``results`
     OUT/policies/JOB.npz      the trained policy (robotherd.policy format), one per job
     OUT/jobs/JOB.json         the job's settings, training figures and one evaluation per tested N
     RESULTS/NAME.csv          one row per (job, tested N): every setting, then mean, std, median, p90,
-                              success_rate, trapped_states (:func:`trapped_states`), train_steps,
+                              success_rate, trapped_states (reachable states from which the greedy policy
+                              never terminates, :func:`robotherd.exact.trapped_states`, for N <= 100;
+                              empty above), train_steps,
                               train_seconds, eval_seconds, optimum (the exact optimal expected iterations
                               of the tested task, for N <= 100; empty above), policy (relative path)
     OUT/optima.json           the optima solved so far, by beta, N and mu (a rerun reuses them)
@@ -69,6 +71,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import hashlib
 import io
 import json
@@ -88,7 +91,7 @@ from robotherd.tabular import ALGORITHMS, DYNAMICS, EPSILON_DECAYS, RECIPES, Tra
 from robotherd.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 
 __all__ = ["CSV_COLUMNS", "PRESETS", "TRAIN", "Job", "Sweep", "SweepOutcome", "main", "parse_set", "preset",
-           "read_csv", "run_job", "run_sweep", "trapped_states", "write_figure", "write_report"]
+           "read_csv", "run_job", "run_sweep", "write_figure", "write_report"]
 
 PROG = "python -m robotherd.sweep"
 _FORMAT = "robotherd-sweep-job"
@@ -333,6 +336,7 @@ def run_job(job: Job) -> dict:
     """Train ``job``'s policy, test it on every ``job.test_n``, and return the job record with the policy file's
     bytes under ``"policy_bytes"`` (the caller writes it). Deterministic but for the timings."""
     from robotherd.evaluate import evaluate
+    from robotherd.exact import trapped_states
     from robotherd.policy import Policy, save_policy
     from robotherd.tabular import train
 
@@ -343,45 +347,28 @@ def run_job(job: Job) -> dict:
     policy = Policy(result.q, task, mask_noops=config.mask_noops)
     evaluations = {}
     for n in job.test_n:
-        e = evaluate(policy, job.task(n), runs=job.runs, max_iterations=job.cap, seed=job.test_seed)
-        evaluations[str(n)] = e.to_dict() | {"seconds": round(e.seconds, 4)}
+        tested = job.task(n)
+        e = evaluate(policy, tested, runs=job.runs, max_iterations=job.cap, seed=job.test_seed)
+        traps = trapped_states(policy, tested, _transitions(n, job.beta)) if n <= OPTIMUM_MAX_N else None
+        evaluations[str(n)] = e.to_dict() | {"seconds": round(e.seconds, 4),
+                                             "trapped_states": None if traps is None else traps.trapped}
     with tempfile.TemporaryDirectory(prefix="robotherd-job-") as tmp:
         own = evaluations.get(str(job.train_n))
         path = save_policy(Path(tmp) / "policy.npz", result.q, task, config.algo, training, evaluation=own,
                            notes=f"sweep job {job.id}")
         data = path.read_bytes()
     return {"format": _FORMAT, "id": job.id, "settings": job.settings(), "training": training,
-            "trapped_states": trapped_states(result.q, task.graph), "evaluations": evaluations,
+            "evaluations": evaluations,
             "policy_bytes": data}
 
 
-def trapped_states(q, graph) -> int:
-    """States where the greedy policy only ever moves the leader and never Stays: among the actions available at
-    each cell (the paper's ``A_v``, :attr:`robotherd.graph.Graph.valid`, as the policy chooses) it moves the leader
-    around a cycle of cells, each time by a strict maximum (no tie to break at random), so the fractions never
-    change and a greedy test run that enters one never ends. (A move off the grid is never chosen, so standing
-    still by one is no trap.)
+@functools.lru_cache(maxsize=4)
+def _transitions(n: int, beta: float):
+    """The Stay transitions of N followers at repulsion ``beta`` on the 2x2 grid
+    (:func:`robotherd.optimal.stay_transitions`), kept for the next job on this worker that tests the same."""
+    from robotherd.optimal import CompositionSpace, stay_transitions
 
-    Counted over the rows of the flat ``(n_states, A)`` table, by following each state's greedy moves for M
-    steps (a path of M moves among M cells must close a cycle unless it reaches a Stay or a tie).
-    """
-    import numpy as np
-
-    m, stay = graph.n_vertices, graph.stay
-    flat = np.asarray(q).reshape(-1, graph.n_actions)
-    available = np.tile(graph.valid, (flat.shape[0] // m, 1))
-    masked = np.where(available, flat, -np.inf)
-    top = masked.max(axis=1)
-    greedy = masked.argmax(axis=1)
-    unique = (masked == top[:, None]).sum(axis=1) == 1
-    base = np.arange(flat.shape[0]) // m * m  # row of leader 0 with the same fractions
-    row = np.arange(flat.shape[0])
-    trapped = np.ones(flat.shape[0], dtype=bool)
-    for _ in range(m):
-        escapes = (greedy[row] == stay) | ~unique[row]
-        trapped &= ~escapes
-        row = base + graph.move[row - base, greedy[row]]
-    return int(trapped.sum())
+    return stay_transitions(CompositionSpace.build(n, 4), HerdingTask(beta=beta, n_agents=n).rates)
 
 
 def _warm_up() -> int:
@@ -413,7 +400,9 @@ def _finished(out: Path, job: Job) -> dict | None:
     if not isinstance(record, dict) or record.get("format") != _FORMAT or record.get("settings") != \
             json.loads(json.dumps(job.settings())):
         return None
-    if "trapped_states" not in record or not all(str(n) in record.get("evaluations", {}) for n in job.test_n) or not _policy_file(out, job).is_file():
+    evaluations = record.get("evaluations", {})
+    if not all("trapped_states" in evaluations.get(str(n), {}) for n in job.test_n) \
+            or not _policy_file(out, job).is_file():
         return None
     return record
 
@@ -450,7 +439,7 @@ def _rows(jobs: Sequence[Job], records: Mapping[str, dict], out: Path, results: 
             e = record["evaluations"][str(n)]
             row = {"job": job.id, **job.settings(), "recipe": job.recipe, "test_n": n}
             row.update(mean=e["mean"], std=e["std"], median=e["median"], p90=e["p90"],
-                       success_rate=e["success_rate"], trapped_states=record["trapped_states"],
+                       success_rate=e["success_rate"], trapped_states=e["trapped_states"],
                        train_steps=record["training"]["steps"],
                        train_seconds=record["training"]["seconds"], eval_seconds=e["seconds"], policy=policy)
             rows.append(row)
@@ -505,7 +494,7 @@ def read_csv(path: str | Path) -> list[dict]:
             kind = _KINDS.get(key, float if key not in ("job", "policy") else str)
             if key in ("train_steps", "trapped_states"):
                 kind = int
-            if key == "optimum" and value == "":
+            if key in ("optimum", "trapped_states") and value == "":
                 row[key] = None  # a tested N above OPTIMUM_MAX_N
                 continue
             row[key] = kind(value) if kind is not str else value

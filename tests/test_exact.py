@@ -56,7 +56,8 @@ def test_a_move_cycle_and_an_empty_stay_are_trapped_and_reported(task):
 
 @pytest.mark.parametrize("q_init", ["pessimistic", "optimistic"])
 def test_untried_actions_are_never_greedy(task, q_init):
-    config = recipe_config("robotherd", algo="sarsa", episodes=2000, random_starts=0.0, q_init=q_init)
+    config = recipe_config("robotherd", algo="sarsa", episodes=2000, random_starts=0.0, q_init=q_init,
+                           plan_moves=False)  # the learnt values themselves (planning rewrites the moves)
     flat = train(task, config).q.reshape(-1, 5)
     untried = flat == config.untried_value()
     valid = np.tile(task.graph.valid, (flat.shape[0] // 4, 1))

@@ -10,17 +10,16 @@ import sys
 import threading
 import time
 
-import numpy as np
 import pytest
 
 from robotherd import cli, files
 from robotherd import sweep as sweep_module
 from robotherd.evaluate import evaluate
+from robotherd.exact import evaluate_exact
 from robotherd.policy import load_policy
-from robotherd.graph import grid
 from robotherd.optimal import solve
 from robotherd.sweep import (CSV_COLUMNS, PROG, Job, _write_csv, main, parse_set, preset, run_job, run_sweep,
-                             trapped_states, write_report)
+                             write_report)
 
 TIMINGS = ("train_seconds", "eval_seconds")
 
@@ -64,17 +63,6 @@ def test_parse_set_types_ranges_and_the_train_token():
     assert [j.test_n for j in jobs] == [(10, 20), (20,), (10, 20), (20,)]
 
 
-def test_trapped_states_are_greedy_move_loops_without_a_stay_or_a_tie():
-    q = np.zeros((2, 4, 5))  # two fraction rows x 4 leader cells x (Left, Right, Up, Down, Stay) on the 2x2 grid
-    q[0, 0] = [1, 0, 0, 0, -1]  # Left is off the grid from cell 0, never chosen: Right and Down tie, it escapes
-    q[0, 1] = [0, 0, 0, 0, 1]  # Stay: fine
-    q[0, 2], q[0, 3] = [0, 1, 0, 0, -1], [1, 0, 0, 0, -1]  # Right 2 -> 3, Left 3 -> 2: a cycle
-    q[1, 0], q[1, 1] = [0, 1, 0, 0, 0], [0, 0, 0, 0, 1]  # Right 0 -> 1, then Stay: fine
-    q[1, 2] = [1, 1, 0, 0, 0]  # Left is off the grid; Right is the strict max among Right, Up, Stay: 2 -> 3,
-    q[1, 3] = [0, 0, 0, 0, 0]  # where Left, Up and Stay tie: broken at random, it escapes
-    assert trapped_states(q, grid(2, 2)) == 2  # the cycle 2 <-> 3 of row 0
-
-
 def _check_outputs(outcome, out, jobs):
     rows = _read(outcome.csv)
     assert list(rows[0]) == CSV_COLUMNS
@@ -101,6 +89,8 @@ def test_tiny_on_a_local_cluster_then_a_rerun_skips_everything_and_a_lost_job_fi
     again = evaluate(policy, job.task(int(row["test_n"])), runs=job.runs, max_iterations=job.cap,
                      seed=job.test_seed)
     assert float(row["mean"]) == again.mean and float(row["std"]) == again.std
+    # the trapped states are the exact evaluation's count (reachable states that never terminate)
+    assert int(row["trapped_states"]) == evaluate_exact(policy, job.task(int(row["test_n"]))).trapped_states
     assert policy.metadata["training"]["seed"] == job.seed and policy.task.n_agents == job.train_n
     # the optimum column: the exact optimum of the tested task, solved once per (beta, N, mu)
     tested = job.task(int(row["test_n"]))
