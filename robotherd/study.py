@@ -347,9 +347,9 @@ def report_markdown(data: Mapping[str, Sequence[dict]]) -> str:
              "small differences between neighbouring points are noise."), ""]
     for name, rows in data.items():
         first = rows[0]
-        lines.append(f"Settings of {name}: " + ", ".join(f"{k}={first[k]}" for k in
-                                                           ("episodes", "max_iterations", "alpha", "gamma",
-                                                            "epsilon", "epsilon_decay", "seed", "runs", "cap")))
+        lines.append(f"Settings of {name}: recipe={first.get('recipe', 'paper')}, " + ", ".join(
+            f"{k}={first[k]}" for k in ("episodes", "max_iterations", "alpha", "gamma", "epsilon", "epsilon_decay",
+                                        "seed", "runs", "cap")))
         lines.append("")
     sections = {
         "fig4": ("Fig. 4: iterations vs mu (N=100, beta=0.05, D=10 and 20)",

@@ -37,7 +37,8 @@ Files, under the output folder ``OUT`` (results may go elsewhere with ``results`
 
     OUT/policies/JOB.npz      the trained policy (robotherd.policy format), one per job
     OUT/jobs/JOB.json         the job's settings, training figures and one evaluation per tested N
-    RESULTS/NAME.csv          one row per (job, tested N): every setting, then mean, std, median, p90,
+    RESULTS/NAME.csv          one row per (job, tested N): every setting (the learning ones as trained: the
+                              recipe's where the job leaves them at their defaults), then mean, std, median, p90,
                               success_rate, trapped_states (reachable states from which the greedy policy
                               never terminates, :func:`robotherd.exact.trapped_states`, for N <= 100;
                               empty above), train_steps,
@@ -438,6 +439,8 @@ def _rows(jobs: Sequence[Job], records: Mapping[str, dict], out: Path, results: 
         for n in job.test_n:
             e = record["evaluations"][str(n)]
             row = {"job": job.id, **job.settings(), "recipe": job.recipe, "test_n": n}
+            # the settings the policy was trained with: a recipe's where the job leaves them at their defaults
+            row.update({k: record["training"][k] for k in _LEARNING if k in record["training"]})
             row.update(mean=e["mean"], std=e["std"], median=e["median"], p90=e["p90"],
                        success_rate=e["success_rate"], trapped_states=e["trapped_states"],
                        train_steps=record["training"]["steps"],

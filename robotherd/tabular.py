@@ -296,15 +296,27 @@ RECIPES: dict[str, dict] = {
                   reward="paper", alpha_decay="none", q_init="zero", random_starts=0.0, mask_noops=False,
                   plan_moves=False),
     "robotherd": dict(alpha=0.3, gamma=0.999, epsilon=0.3, epsilon_decay="linear", epsilon_min=0.0,
-                      episodes=1_000_000, max_iterations=1000, reward="time", alpha_decay="linear", alpha_min=0.01,
+                      episodes=5_000_000, max_iterations=1000, reward="time", alpha_decay="linear", alpha_min=0.01,
                       q_init="optimistic", random_starts=0.5, mask_noops=True, plan_moves=True),
 }
 """Named sets of :class:`TrainConfig` values (:func:`recipe_config`). ``paper``: the paper's section 3 (the
 defaults). ``robotherd``: the recommended one, by exact evaluation near the optimum (README): the time reward
 (its optimum is the fewest iterations) with gamma near 1; an optimistic table while learning (every action gets
-tried) that is pessimistic where untried once learnt (no untried action is ever greedy) and no Stay in an empty
-cell (no greedy no-op), so no greedy run is trapped; half the episodes from random
-compositions (the states other starts meet); epsilon and alpha decaying linearly to 0 and 0.01."""
+tried) that is pessimistic where untried once learnt (no untried action is ever greedy), no Stay in an empty
+cell (no greedy no-op) and planned moves (no move-only cycle), so no greedy walk is trapped; half the episodes
+from random compositions (the states other starts meet); epsilon and alpha decaying linearly to 0 and 0.01.
+
+Why 5,000,000 episodes (about 180-250 M TD steps, 35-55 s on the shared 2-core machine): at N = 100 the
+table sees the counts only through ``F`` (N/D = 10 or 5 followers per level), and the greedy policies a run
+ends with fall into a few basins. With D = 10, beta = 0.05 the good one is 1.027x the optimum; the bad one
+(1.114x) keeps a convention, "work on cell 0 first": a leader that starts on cell 3 walks to cell 0, and it
+leaves cell 0 at ``F = (2, 2, 2, 4)`` for cell 3 and comes back (the optimum's regret of each greedy action,
+weighted by the policy's occupancy, puts 0.5 iterations on the first and 1.5 on the second). The convention
+holds itself up: a Stay at cell 3 is followed, in the next row group, by the walk to cell 0 anyway, so it is
+valued at one step more than walking now; only exploration that keeps going long enough at a rate that still
+changes the values gets out of it. At 1,000,000 episodes 2 of 8 runs (4 seeds, both algorithms) ended in the
+good basin, at 3,000,000 4 of 6, at 5,000,000 every one of 4; at N = 10 (no aliasing, D = N) 5,000,000 gives
+1.011x, as 1,000,000 did."""
 
 
 def recipe_config(recipe: str, **settings) -> TrainConfig:

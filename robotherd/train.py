@@ -2,9 +2,11 @@
 
 ``python -m robotherd.train --algo sarsa --agents 100 --beta 0.1 --D 10 --mu 0.0025 --out policies/x.npz``
 
-``--recipe robotherd`` takes the recommended settings (:data:`robotherd.tabular.RECIPES`: the time reward, a
-pessimistic table, random starts, decaying epsilon and alpha; near the optimum by exact evaluation), ``--recipe
-paper`` (the default) the paper's; any option given explicitly overrides the recipe's value.
+``--recipe robotherd`` takes the recommended settings (:data:`robotherd.tabular.RECIPES`: the time reward, an
+optimistic table written pessimistic where untried, no Stay in an empty cell, planned moves, random starts,
+decaying epsilon and alpha over 5,000,000 episodes; near the optimum by exact evaluation and never trapped by a
+move cycle), ``--recipe paper`` (the default) the paper's; any option given explicitly overrides the recipe's
+value.
 
 ``--curve FILE.csv`` evaluates the greedy policy every ``--curve-every`` episodes (batched Monte Carlo,
 ``--curve-runs`` runs of the paper's protocol, capped at 1000 iterations, seed 0) and writes one row per point:
