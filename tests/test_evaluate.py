@@ -32,6 +32,16 @@ def test_shipped_paper_policies_load_and_evaluate(name):
     assert 0 < result.success_rate <= 1 and result.runs == 200
 
 
+@pytest.mark.parametrize("name", ["sarsa-robotherd-n100-d10", "qlearning-robotherd-n100-d10"])
+def test_shipped_recipe_policies_at_n100_are_near_the_optimum(name):
+    policy = load_policy(name)
+    assert (policy.task.n_agents, policy.task.D, policy.task.beta) == (100, 10, 0.1)
+    assert policy.metadata["training"]["plan_moves"] and policy.mask_noops
+    result = evaluate(policy, runs=1000, seed=0)
+    assert result.success_rate == 1.0 and result.mean < 12.75 * 1.05  # the exact mean is 1.012x the optimum
+    assert policy.stuck_states() == 0
+
+
 def test_short_training_reaches_the_exact_target():
     task = HerdingTask(n_agents=10, D=10, exact=True)
     config = TrainConfig(algo="qlearning", alpha=0.1, gamma=0.99, epsilon=0.3, epsilon_decay="linear",
