@@ -67,11 +67,21 @@ def test_figures_draw_the_rows_means_and_bands(kind):
     expected = _expected_lines(rows, kind)
     fig = draw_figure(rows, kind, _JOB_FIELDS)
     try:
-        drawn, bands = {}, 0
+        drawn, bands, optima = {}, 0, 0
+        optimum = {(r["beta"], r["test_n"], r["mu"]): r["optimum"] for r in rows if r.get("optimum") is not None}
         for ax in fig.axes:
+            lines = []
             for line in ax.get_lines():
+                if line.get_label().startswith("optimum"):  # dashed: the exact optimum of each tested task
+                    beta = float(ax.get_title().split("=")[1].rstrip("$")) if "beta" in ax.get_title() else None
+                    for x, y in zip(line.get_xdata(), line.get_ydata()):
+                        assert y in {o for (b, n, m), o in optimum.items() if beta in (None, b)
+                                     and x in (n, m)}
+                    optima += 1
+                    continue
+                lines.append(line)
                 drawn[(ax.get_title(), line.get_label())] = (line.get_xdata(), line.get_ydata())
-            for band, line in zip(ax.collections, ax.get_lines()):
+            for band, line in zip(ax.collections, lines):
                 xs, means, stds = expected[(ax.get_title(), line.get_label())]
                 corners = band.get_paths()[0].vertices
                 for x, m, s in zip(xs, means, stds):  # the band spans mean - std (iterations >= 1 on log) .. + std
@@ -86,6 +96,7 @@ def test_figures_draw_the_rows_means_and_bands(kind):
             np.testing.assert_allclose(drawn[key][0], xs, rtol=0)
             np.testing.assert_allclose(drawn[key][1], means, rtol=1e-12)
         assert bands == len(expected) - (2 * len({r["beta"] for r in rows}) if kind == "fig5" else 0)
+        assert optima > 0 if optimum else optima == 0
     finally:
         plt.close(fig)
 
