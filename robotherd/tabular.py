@@ -929,7 +929,10 @@ def train(
         return _train_chunk(q, rule, arrays, meanfield, alphas, epsilons, episode, last, budget, rng, lengths,
                             *scratch)
 
-    return run_chunks(chunk, task, config, shape, progress, state, chunk_seconds, until)
+    result = run_chunks(chunk, task, config, shape, progress, state, chunk_seconds, until)
+    if config.plan_moves:  # the training state keeps the learnt moves, so a resumed run ends with the same table
+        result.q = plan_moves(result.q, table_index(task, config.model).levels(), task.graph, config.gamma)
+    return result
 
 
 def run_chunks(chunk: Callable, task: HerdingTask, config: TrainConfig, shape: tuple[int, ...],
@@ -977,10 +980,7 @@ def run_chunks(chunk: Callable, task: HerdingTask, config: TrainConfig, shape: t
     table = q
     if config.q_init == "optimistic":  # the entries never updated are still exactly 0 (TrainConfig.untried_value)
         table = np.where(q == 0.0, config.untried_value(), q)
-    table = table.reshape(shape)
-    if config.plan_moves:
-        table = plan_moves(table, table_index(task, config.model).levels(), task.graph, config.gamma)
-    return TrainResult(table, steps, episode, seconds, lengths[:episode].copy(),
+    return TrainResult(table.reshape(shape), steps, episode, seconds, lengths[:episode].copy(),
                        episode >= config.episodes, final)
 
 
