@@ -15,10 +15,12 @@ from robotherd.sweep import _JOB_FIELDS, read_csv
 PAPER = Path(__file__).resolve().parent.parent / "renders" / "paper"
 
 
-def test_report_of_the_shipped_rows_is_the_shipped_report():
-    data = {name: read_csv(PAPER / f"{name}.csv") for name in ("fig4", "fig5", "fig6")}
+@pytest.mark.parametrize("folder", [PAPER, PAPER / "robotherd"], ids=["paper", "robotherd"])
+def test_report_of_the_shipped_rows_is_the_shipped_report(folder):
+    data = {name: read_csv(folder / f"{name}.csv") for name in ("fig4", "fig5", "fig6")}
+    assert {r["recipe"] for rows in data.values() for r in rows} == {folder.name}
     text = report_markdown(data)
-    assert text == (PAPER / "report.md").read_text()
+    assert text == (folder / "report.md").read_text()
     for title in ("Fig. 4", "Fig. 5", "Fig. 6"):
         assert f"## {title}" in text
     assert report_markdown({"fig5": data["fig5"]}).count("## Fig.") == 1
