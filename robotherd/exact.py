@@ -110,6 +110,12 @@ class StartEvaluation:
     seconds: float
 
 
+def _check_one_target(policy: Policy) -> None:
+    """Raise ``ValueError`` for a goal-conditioned policy: the chain is read for one target's table."""
+    if policy.goal_conditioned:
+        raise ValueError("the policy is goal-conditioned: evaluate its table for one target (Policy.for_target)")
+
+
 def greedy_weights(policy: Policy, task: HerdingTask, space: CompositionSpace) -> np.ndarray:
     """``(S, M, A)``: the probability of each action of the greedy policy at every ``(n, l)``; tied greedy actions
     share evenly, unavailable actions (off the grid, or Stay in an empty cell when the policy masks no-ops) get 0."""
@@ -132,6 +138,7 @@ def stuck_states(policy: Policy, task: HerdingTask | None = None) -> int:
     (ties followed both ways) only meets moves and Stays in empty cells. These are the traps a table can set by
     itself (move cycles, a Stay on an empty cell); the cheap check of a loaded policy, without the reachability
     of :func:`evaluate_exact`. Terminal count states are not counted."""
+    _check_one_target(policy)
     task = policy.task if task is None else task
     space = CompositionSpace.build(task.n_agents, task.n_vertices)
     weights = greedy_weights(policy, task, space)  # (S, M, A)
@@ -265,8 +272,7 @@ def _prepared(policy: Policy, task: HerdingTask | None, cap, transitions: StayTr
     if task.graph != policy.task.graph or task.D != policy.task.D:
         raise ValueError(f"the task (graph {task.graph!r}, D={task.D}) does not fit the policy's table "
                          f"(graph {policy.task.graph!r}, D={policy.task.D})")
-    if policy.goal_conditioned:
-        raise ValueError("the policy is goal-conditioned: evaluate its table for one target (Policy.for_target)")
+    _check_one_target(policy)
     if isinstance(cap, bool) or not isinstance(cap, (int, np.integer)) or cap < 1:
         raise ValueError(f"cap is {cap!r}; it must be an integer >= 1")
     if transitions is None:

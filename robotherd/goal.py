@@ -38,10 +38,9 @@ Sampling design
     ends at its goal or after ``max_iterations``. Uniform starts and goals give every pair the same chance. With
     :data:`GOAL_SETTINGS` (``--target any``'s defaults) epsilon is 1: the behaviour is uniformly random, the goal
     only decides when an episode ends, and the visits stay near the uniform start distribution in episodes of at
-    most 25 iterations. The draws of
-    an episode, in order: the leader (one uniform), the start (M-1 uniforms when random), the goal (one uniform),
-    then those of the actions and the repulsion, all from one PCG64 generator, so a run stopped and resumed
-    between chunks ends with the same table (:func:`robotherd.tabular.run_chunks`).
+    most 25 iterations. The draws of an episode, in order: the leader (one uniform), the start (M-1 uniforms when
+    random), the goal (one uniform), then those of the actions and the repulsion, all from one PCG64 generator, so
+    a run stopped and resumed between chunks ends with the same table (:func:`robotherd.tabular.run_chunks`).
 
 Move closure
     A move changes only the leader's vertex, deterministically, so Q-learning's fixed point for a move is known
@@ -51,9 +50,10 @@ Move closure
     the greedy leaders of one distribution can all prefer a move and walk a cycle for ever (a trap). When training
     ends, :func:`close_moves` writes every move's entry at that fixed point under the learnt Stay entries (the
     leader's own motion, from the graph; nothing of the swarm's): the greedy leader then walks to the vertex whose
-    Stay is worth most net of the walk and stays, so no greedy path of moves is a cycle. (With D < N one row holds
-    several counts; a Stay masked in an empty cell of a level-0 vertex can still send the leader back.) The
-    training state is left as it was, so a resumed run ends with the same table.
+    Stay is worth most net of the walk and stays, so no greedy path of moves is a cycle (walking one for ever is
+    worth ``-1/(1 - gamma)``, -1000 at gamma 0.999, below every learnt Stay). With D < N one row holds several
+    counts, and a Stay masked in an empty cell of a level-0 vertex can still send the leader back. The training
+    state is left as it was, so a resumed run ends with the same table.
 
 Untried actions: with ``q_init="optimistic"`` every entry starts at 0, above every return of the time reward, and
 the entries never updated are written at :meth:`robotherd.tabular.TrainConfig.untried_value` when training ends
@@ -70,11 +70,9 @@ import numpy as np
 from robotherd import compositions
 from robotherd.graph import Graph
 from robotherd.sampling import uniform_int
-from robotherd.tabular import (TaskArrays, TrainConfig, TrainProgress, TrainResult, TrainState, _start_counts,
-                               _check_table_size, LearningRule, MAX_TABLE_BYTES,
-                               choose_action, level_group, n_choices, new_state, observe_counts, run_chunks,
-                               table_shape,
-                               task_arrays)
+from robotherd.tabular import (MAX_TABLE_BYTES, LearningRule, TaskArrays, TrainConfig, TrainProgress, TrainResult,
+                               TrainState, _check_table_size, _start_counts, choose_action, level_group, n_choices,
+                               new_state, observe_counts, run_chunks, table_shape, task_arrays)
 from robotherd.swarm import repel
 from robotherd.task import FRACTION_TOLERANCE, PAPER_TARGET, HerdingTask, counts_terminal, squared_error
 

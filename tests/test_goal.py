@@ -109,6 +109,12 @@ def test_a_one_target_policy_refuses_other_targets(policy):
         evaluate_pairs(one)
 
 
+def test_one_target_tools_refuse_the_whole_table(policy):
+    for tool in (evaluate_exact, evaluate_starts, lambda p: p.stuck_states()):
+        with pytest.raises(ValueError, match="goal-conditioned: evaluate its table for one target"):
+            tool(policy)
+
+
 def test_a_file_with_the_wrong_table_is_refused(policy, tmp_path):
     with np.load(policy.path) as data:
         meta = json.loads(str(data["metadata"]))
