@@ -11,7 +11,7 @@ from robotherd.goal import GOAL_SETTINGS, close_moves, goal_counts, goal_levels,
 from robotherd.graph import grid
 from robotherd.pairs import evaluate_pairs, sample_pairs
 from robotherd.policy import load_policy, save_policy
-from robotherd.tabular import recipe_config
+from robotherd.tabular import load_checkpoint, recipe_config, save_checkpoint
 from robotherd.task import HerdingTask
 
 SMALL = HerdingTask(n_agents=4, beta=0.2, D=4, exact=True, initial=(1, 0, 0, 0), target=(0.25, 0.25, 0.25, 0.25))
@@ -72,6 +72,15 @@ def test_resumed_training_gives_the_same_table(trained):
     assert not first.finished
     rest = train_goals(SMALL, CONFIG, state=first.state)
     assert rest.finished and np.array_equal(rest.q, trained.q) and rest.steps == trained.steps
+
+
+def test_a_checkpoint_resumes_only_as_goal_training(trained, tmp_path):
+    path = tmp_path / "any.checkpoint.npz"
+    save_checkpoint(path, train_goals(SMALL, CONFIG, until=1000).state, SMALL, CONFIG, goal_conditioned=True)
+    with pytest.raises(ValueError, match="made by training for any target, not for one target"):
+        load_checkpoint(path, SMALL, CONFIG)
+    resumed = train_goals(SMALL, CONFIG, state=load_checkpoint(path, SMALL, CONFIG, goal_conditioned=True))
+    assert np.array_equal(resumed.q, trained.q)
 
 
 def test_settings_it_refuses():
