@@ -51,9 +51,12 @@ Move closure
     ends, :func:`close_moves` writes every move's entry at that fixed point under the learnt Stay entries (the
     leader's own motion, from the graph; nothing of the swarm's): the greedy leader then walks to the vertex whose
     Stay is worth most net of the walk and stays, so no greedy path of moves is a cycle (walking one for ever is
-    worth ``-1/(1 - gamma)``, -1000 at gamma 0.999, below every learnt Stay). With D < N one row holds several
-    counts, and a Stay masked in an empty cell of a level-0 vertex can still send the leader back. The training
-    state is left as it was, so a resumed run ends with the same table.
+    worth ``-1/(1 - gamma)``, -1000 at gamma 0.999, below every learnt Stay). This holds where level 0 means an
+    empty cell (N <= 2D, :func:`closes_moves`); with more followers a row of level 0 at ``l`` holds counts with
+    and without followers there, its Stay is learnt from the ones with and masked in the others, and a closure that
+    sends the leader to ``l`` to stay would send it back and forth for ever there: :func:`train_goals` closes
+    the moves only where N <= 2D (at N=100, D=10 a closed table trapped most runs). The training state is left as
+    it was, so a resumed run ends with the same table.
 
 Untried actions: with ``q_init="optimistic"`` every entry starts at 0, above every return of the time reward, and
 the entries never updated are written at :meth:`robotherd.tabular.TrainConfig.untried_value` when training ends
@@ -76,8 +79,8 @@ from robotherd.tabular import (MAX_TABLE_BYTES, LearningRule, TaskArrays, TrainC
 from robotherd.swarm import repel
 from robotherd.task import FRACTION_TOLERANCE, PAPER_TARGET, HerdingTask, counts_terminal, squared_error
 
-__all__ = ["GOAL_SETTINGS", "check_goal_training", "close_moves", "default_target", "goal_counts", "goal_levels", "goal_of", "goal_offset",
-           "goal_table_shape", "n_goals", "new_goal_state", "train_goals"]
+__all__ = ["GOAL_SETTINGS", "check_goal_training", "close_moves", "closes_moves", "default_target", "goal_counts",
+           "goal_levels", "goal_of", "goal_offset", "goal_table_shape", "n_goals", "new_goal_state", "train_goals"]
 
 
 GOAL_SETTINGS = dict(epsilon=1.0, epsilon_decay="none", episodes=1_200_000, max_iterations=25,
@@ -323,5 +326,15 @@ def train_goals(
                            epsilons, episode, last, budget, rng, lengths)
 
     result = run_chunks(chunk, task, config, shape, progress, state, chunk_seconds, until)
-    result.q = close_moves(result.q.transpose(3, 0, 1, 2), task.graph, config.gamma, config.untried_value())
+    q = np.ascontiguousarray(result.q.transpose(3, 0, 1, 2))
+    if closes_moves(task):
+        q = close_moves(q, task.graph, config.gamma, config.untried_value())
+    result.q = q
     return result
+
+
+def closes_moves(task: HerdingTask) -> bool:
+    """Whether :func:`train_goals` ends with the move closure: when level 0 means an empty cell (one follower
+    rounds to level 1 or more, N <= 2D), so that a row's Stay is masked for all its counts or for none of them
+    (module docstring)."""
+    return bool(task.discretize(np.eye(task.n_vertices, dtype=np.int64)[0])[0] >= 1)

@@ -7,7 +7,8 @@ import pytest
 
 from robotherd import cli, evaluate, train
 from robotherd.exact import evaluate_exact, evaluate_starts
-from robotherd.goal import GOAL_SETTINGS, close_moves, goal_counts, goal_levels, goal_of, goal_table_shape, n_goals, train_goals
+from robotherd.goal import (GOAL_SETTINGS, close_moves, closes_moves, goal_counts, goal_levels, goal_of,
+                            goal_table_shape, n_goals, train_goals)
 from robotherd.graph import grid
 from robotherd.pairs import evaluate_pairs, sample_pairs
 from robotherd.policy import load_policy, save_policy
@@ -65,6 +66,8 @@ def test_the_move_closure_breaks_move_cycles():
     greedy = available.argmax(axis=1)
     assert greedy[0] == 4 and graph.move[1, greedy[1]] == 0 and graph.move[2, greedy[2]] == 0
     assert graph.move[3, greedy[3]] in (1, 2)  # one move from a vertex next to 0: no cycle is left
+    # training closes the moves where level 0 is an empty cell (N <= 2D), not where it holds up to 4 of 100
+    assert closes_moves(SMALL) and closes_moves(HerdingTask(n_agents=20, D=10)) and not closes_moves(HerdingTask())
 
 
 def test_resumed_training_gives_the_same_table(trained):
