@@ -304,7 +304,7 @@ def evaluate_starts(policy: Policy, task: HerdingTask | None = None, cap: int = 
         caught = trapped + free * _apply_policy(caught, weights, graph.move, graph.stay, transitions, active)
         steps += 1
     means += (cap - steps) * caught
-    success = 1.0 - alive - caught
+    success = np.clip(1.0 - alive - caught, 0.0, 1.0)  # rounding can leave -1e-16
     return StartEvaluation(transitions.space, means.T.copy(), success.T.copy(), trapped.T.copy(), int(cap), steps,
                            time.perf_counter() - start_time)
 

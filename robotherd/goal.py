@@ -51,12 +51,12 @@ Move closure
     ends, :func:`close_moves` writes every move's entry at that fixed point under the learnt Stay entries (the
     leader's own motion, from the graph; nothing of the swarm's): the greedy leader then walks to the vertex whose
     Stay is worth most net of the walk and stays, so no greedy path of moves is a cycle (walking one for ever is
-    worth ``-1/(1 - gamma)``, -1000 at gamma 0.999, below every learnt Stay). This holds where level 0 means an
-    empty cell (N <= 2D, :func:`closes_moves`); with more followers a row of level 0 at ``l`` holds counts with
-    and without followers there, its Stay is learnt from the ones with and masked in the others, and a closure that
-    sends the leader to ``l`` to stay would send it back and forth for ever there: :func:`train_goals` closes
-    the moves only where N <= 2D (at N=100, D=10 a closed table trapped most runs). The training state is left as
-    it was, so a resumed run ends with the same table.
+    worth ``-1/(1 - gamma)``, -1000 at gamma 0.999, below every learnt Stay). The walk only leads to Stays at
+    vertices of level 1 or more (:func:`occupied_stays`): with more followers than 2D a row of level 0 at ``l``
+    holds counts with and without followers there, its Stay is learnt from the ones with and masked in the
+    others, and a closure sending the leader to ``l`` to stay sent it back and forth for ever (at N=100, D=10 it
+    trapped most runs; at N <= 2D level 0 is an empty cell, whose Stay is never tried). The training state is
+    left as it was, so a resumed run ends with the same table.
 
 Untried actions: with ``q_init="optimistic"`` every entry starts at 0, above every return of the time reward, and
 the entries never updated are written at :meth:`robotherd.tabular.TrainConfig.untried_value` when training ends
@@ -75,12 +75,12 @@ from robotherd.graph import Graph
 from robotherd.sampling import uniform_int
 from robotherd.tabular import (MAX_TABLE_BYTES, LearningRule, TaskArrays, TrainConfig, TrainProgress, TrainResult,
                                TrainState, _check_table_size, _start_counts, choose_action, level_group, n_choices,
-                               new_state, observe_counts, run_chunks, table_shape, task_arrays)
+                               new_state, observe_counts, run_chunks, table_index, table_shape, task_arrays)
 from robotherd.swarm import repel
 from robotherd.task import FRACTION_TOLERANCE, PAPER_TARGET, HerdingTask, counts_terminal, squared_error
 
-__all__ = ["GOAL_SETTINGS", "check_goal_training", "close_moves", "closes_moves", "default_target", "goal_counts",
-           "goal_levels", "goal_of", "goal_offset", "goal_table_shape", "n_goals", "new_goal_state", "train_goals"]
+__all__ = ["GOAL_SETTINGS", "check_goal_training", "close_moves", "default_target", "goal_counts", "goal_levels",
+           "goal_of", "goal_offset", "goal_table_shape", "n_goals", "new_goal_state", "occupied_stays", "train_goals"]
 
 
 GOAL_SETTINGS = dict(epsilon=1.0, epsilon_decay="none", episodes=1_200_000, max_iterations=25,
@@ -261,15 +261,20 @@ def _goal_chunk(q, rule, task, goal_counts, goal_fractions, alphas, epsilons, fi
     return e, steps
 
 
-def close_moves(q: np.ndarray, graph: Graph, gamma: float, untried: float) -> np.ndarray:
+def close_moves(q: np.ndarray, graph: Graph, gamma: float, untried: float,
+                stays: np.ndarray | None = None) -> np.ndarray:
     """The table with every move's entry replaced by its Bellman value under the learnt Stays (module docstring):
     ``q[..., l, a] = -1 + gamma V(move[l, a])`` for the moves available at ``l``, with ``V(l) = max(Q(l, Stay),
-    max_a -1 + gamma V(move[l, a]))`` over the row group's leaders (M rounds of the shortest-path recursion; a
-    Stay still at ``untried`` counts as never there, and a group with no tried Stay keeps its moves). ``q`` has
-    shape ``(..., M, A)``; a new array is returned."""
+    max_a -1 + gamma V(move[l, a]))`` over the row group's leaders (M rounds of the shortest-path recursion).
+    A Stay still at ``untried``, or where ``stays`` (broadcast to ``q.shape[:-1]``) is False, counts as not
+    there, and a group with no Stay left keeps its moves. ``q`` has shape ``(..., M, A)``; a new array is
+    returned."""
     q = np.array(q, dtype=np.float64)
     stay, move, valid = graph.stay, graph.move, graph.valid
-    stays = np.where(q[..., stay] > untried, q[..., stay], -np.inf)  # (..., M)
+    allowed = q[..., stay] > untried
+    if stays is not None:
+        allowed &= stays
+    stays = np.where(allowed, q[..., stay], -np.inf)  # (..., M)
     values = stays.copy()
     moves = [(leader, a) for leader in range(graph.n_vertices) for a in range(graph.n_actions)
              if a != stay and valid[leader, a]]
@@ -326,15 +331,14 @@ def train_goals(
                            epsilons, episode, last, budget, rng, lengths)
 
     result = run_chunks(chunk, task, config, shape, progress, state, chunk_seconds, until)
-    q = np.ascontiguousarray(result.q.transpose(3, 0, 1, 2))
-    if closes_moves(task):
-        q = close_moves(q, task.graph, config.gamma, config.untried_value())
-    result.q = q
+    result.q = close_moves(result.q.transpose(3, 0, 1, 2), task.graph, config.gamma, config.untried_value(),
+                           occupied_stays(task))
     return result
 
 
-def closes_moves(task: HerdingTask) -> bool:
-    """Whether :func:`train_goals` ends with the move closure: when level 0 means an empty cell (one follower
-    rounds to level 1 or more, N <= 2D), so that a row's Stay is masked for all its counts or for none of them
-    (module docstring)."""
-    return bool(task.discretize(np.eye(task.n_vertices, dtype=np.int64)[0])[0] >= 1)
+def occupied_stays(task: HerdingTask) -> np.ndarray:
+    """``(rows, M)`` bool: the Stays the move closure may send the leader to, those at a vertex of level 1 or more
+    in the row group (every follower count that rounds to it is positive, so the Stay is never masked there);
+    the last group, for levels outside the index, allows all (module docstring)."""
+    levels = table_index(task).levels()
+    return np.vstack([levels > 0, np.ones((1, task.n_vertices), dtype=bool)])

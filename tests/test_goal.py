@@ -7,12 +7,12 @@ import pytest
 
 from robotherd import cli, evaluate, train
 from robotherd.exact import evaluate_exact, evaluate_starts
-from robotherd.goal import (GOAL_SETTINGS, close_moves, closes_moves, goal_counts, goal_levels, goal_of,
-                            goal_table_shape, n_goals, train_goals)
+from robotherd.goal import (GOAL_SETTINGS, close_moves, goal_counts, goal_levels, goal_of, goal_table_shape, n_goals,
+                            occupied_stays, train_goals)
 from robotherd.graph import grid
 from robotherd.pairs import evaluate_pairs, sample_pairs
 from robotherd.policy import load_policy, save_policy
-from robotherd.tabular import load_checkpoint, recipe_config, save_checkpoint
+from robotherd.tabular import load_checkpoint, recipe_config, save_checkpoint, table_shape
 from robotherd.task import HerdingTask
 
 SMALL = HerdingTask(n_agents=4, beta=0.2, D=4, exact=True, initial=(1, 0, 0, 0), target=(0.25, 0.25, 0.25, 0.25))
@@ -66,8 +66,11 @@ def test_the_move_closure_breaks_move_cycles():
     greedy = available.argmax(axis=1)
     assert greedy[0] == 4 and graph.move[1, greedy[1]] == 0 and graph.move[2, greedy[2]] == 0
     assert graph.move[3, greedy[3]] in (1, 2)  # one move from a vertex next to 0: no cycle is left
-    # training closes the moves where level 0 is an empty cell (N <= 2D), not where it holds up to 4 of 100
-    assert closes_moves(SMALL) and closes_moves(HerdingTask(n_agents=20, D=10)) and not closes_moves(HerdingTask())
+    # a Stay the closure may not lead to (level 0: maybe an empty cell) is left out of the walk
+    barred = close_moves(q, graph, 0.999, -1001.0, np.array([False, True, True, True]))[0]
+    assert np.where(graph.valid, barred, -np.inf).argmax(axis=1)[3] == 4  # vertex 3 now stays (-12.5)
+    stays = occupied_stays(HerdingTask())  # N=100, D=10: the rows' levels, then the group outside them
+    assert stays.shape == (table_shape(HerdingTask())[0], 4) and stays[-1].all() and not stays[:-1].all()
 
 
 def test_resumed_training_gives_the_same_table(trained):
