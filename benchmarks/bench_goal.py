@@ -1,6 +1,6 @@
 """Goal-conditioned training for any start and any target (issue 11): training time and the pairs figures.
 
-Run: ``.venv/bin/python benchmarks/bench_goal.py [--settings n10,n100] [--seed 0] [--targets-n100 4]`` (one
+Run: ``.venv/bin/python benchmarks/bench_goal.py [--settings n10,n100] [--seed 0] [--targets-n100 3]`` (one
 core; about 5 minutes for n10, 15 for n100 on the shared machine). Each setting trains with the very command
 line below (``python -m robotherd.train ... --target any``, run in this process), then evaluates the policy over start/target pairs against the optimum of each target
 (:func:`robotherd.pairs.evaluate_pairs`, exact): every pair at N=10 (286 targets x 285 starts), at N=100 every
@@ -33,7 +33,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--settings", default="n10,n100", help=f"of {', '.join(COMMANDS)}")
     parser.add_argument("--seed", type=int, default=0, help="training seed")
-    parser.add_argument("--targets-n100", type=int, default=4,
+    parser.add_argument("--targets-n100", type=int, default=3,
                         help="targets drawn at N=100 (seed 0), each from all its starts")
     parser.add_argument("--json", action="store_true", help="print one JSON object per setting")
     args = parser.parse_args()
