@@ -42,21 +42,14 @@ Sampling design
     random), the goal (one uniform), then those of the actions and the repulsion, all from one PCG64 generator, so
     a run stopped and resumed between chunks ends with the same table (:func:`robotherd.tabular.run_chunks`).
 
-Move closure
-    A move changes only the leader's vertex, deterministically, so Q-learning's fixed point for a move is known
-    from the Stays alone: ``Q(F, l, a) = -1 + gamma V(F, move[l, a])`` with ``V(F, l) = max(Q(F, l, Stay),
-    max_a Q(F, l, a))`` over the moves, a shortest-path recursion over the M leaders of one row group. Sampled
-    move entries reach it only slowly and, bootstrapping from the largest of noisy Stay values, sit above it; then
-    the greedy leaders of one distribution can all prefer a move and walk a cycle for ever (a trap). When training
-    ends, :func:`close_moves` writes every move's entry at that fixed point under the learnt Stay entries (the
-    leader's own motion, from the graph; nothing of the swarm's): the greedy leader then walks to the vertex whose
-    Stay is worth most net of the walk and stays, so no greedy path of moves is a cycle (walking one for ever is
-    worth ``-1/(1 - gamma)``, -1000 at gamma 0.999, below every learnt Stay). The walk only leads to Stays at
-    vertices of level 1 or more (:func:`occupied_stays`): with more followers than 2D a row of level 0 at ``l``
-    holds counts with and without followers there, its Stay is learnt from the ones with and masked in the
-    others, and a closure sending the leader to ``l`` to stay sent it back and forth for ever (at N=100, D=10 it
-    trapped most runs; at N <= 2D level 0 is an empty cell, whose Stay is never tried). The training state is
-    left as it was, so a resumed run ends with the same table.
+Planned moves
+    A move changes only the leader's vertex, deterministically, and costs one iteration, so its value follows from
+    the Stays of its row: with ``plan_moves`` (the ``robotherd`` recipe's) the table :func:`train_goals` returns
+    has every goal's move values recomputed from its learnt Stay values (:func:`robotherd.planning.plan_moves`,
+    as :func:`robotherd.tabular.train` does for one target), so that no greedy walk of moves is a cycle. Sampled
+    move entries bootstrap from the largest of noisy Stay values and sit above their fixed point; with them
+    alone 1% of the N=10 pairs were trapped after a linear alpha decay to 0.001. The training state keeps the
+    learnt moves, so a resumed run ends with the same table.
 
 Untried actions: with ``q_init="optimistic"`` every entry starts at 0, above every return of the time reward, and
 the entries never updated are written at :meth:`robotherd.tabular.TrainConfig.untried_value` when training ends
@@ -71,7 +64,7 @@ import numba
 import numpy as np
 
 from robotherd import compositions
-from robotherd.graph import Graph
+from robotherd.planning import plan_moves
 from robotherd.sampling import uniform_int
 from robotherd.tabular import (MAX_TABLE_BYTES, LearningRule, TaskArrays, TrainConfig, TrainProgress, TrainResult,
                                TrainState, _check_table_size, _start_counts, choose_action, level_group, n_choices,
@@ -79,8 +72,8 @@ from robotherd.tabular import (MAX_TABLE_BYTES, LearningRule, TaskArrays, TrainC
 from robotherd.swarm import repel
 from robotherd.task import FRACTION_TOLERANCE, PAPER_TARGET, HerdingTask, counts_terminal, squared_error
 
-__all__ = ["GOAL_SETTINGS", "check_goal_training", "close_moves", "default_target", "goal_counts", "goal_levels",
-           "goal_of", "goal_offset", "goal_table_shape", "n_goals", "new_goal_state", "occupied_stays", "train_goals"]
+__all__ = ["GOAL_SETTINGS", "check_goal_training", "default_target", "goal_counts", "goal_levels", "goal_of",
+           "goal_offset", "goal_table_shape", "n_goals", "new_goal_state", "train_goals"]
 
 
 GOAL_SETTINGS = dict(epsilon=1.0, epsilon_decay="none", episodes=1_200_000, max_iterations=25,
@@ -261,34 +254,6 @@ def _goal_chunk(q, rule, task, goal_counts, goal_fractions, alphas, epsilons, fi
     return e, steps
 
 
-def close_moves(q: np.ndarray, graph: Graph, gamma: float, untried: float,
-                stays: np.ndarray | None = None) -> np.ndarray:
-    """The table with every move's entry replaced by its Bellman value under the learnt Stays (module docstring):
-    ``q[..., l, a] = -1 + gamma V(move[l, a])`` for the moves available at ``l``, with ``V(l) = max(Q(l, Stay),
-    max_a -1 + gamma V(move[l, a]))`` over the row group's leaders (M rounds of the shortest-path recursion).
-    A Stay still at ``untried``, or where ``stays`` (broadcast to ``q.shape[:-1]``) is False, counts as not
-    there, and a group with no Stay left keeps its moves. ``q`` has shape ``(..., M, A)``; a new array is
-    returned."""
-    q = np.array(q, dtype=np.float64)
-    stay, move, valid = graph.stay, graph.move, graph.valid
-    allowed = q[..., stay] > untried
-    if stays is not None:
-        allowed &= stays
-    stays = np.where(allowed, q[..., stay], -np.inf)  # (..., M)
-    values = stays.copy()
-    moves = [(leader, a) for leader in range(graph.n_vertices) for a in range(graph.n_actions)
-             if a != stay and valid[leader, a]]
-    for _ in range(graph.n_vertices):
-        walk = values.copy()
-        for leader, a in moves:
-            walk[..., leader] = np.maximum(walk[..., leader], -1.0 + gamma * values[..., move[leader, a]])
-        values = walk
-    for leader, a in moves:
-        closed = -1.0 + gamma * values[..., move[leader, a]]
-        q[..., leader, a] = np.where(np.isfinite(closed), closed, q[..., leader, a])
-    return q
-
-
 def _training_shape(task: HerdingTask) -> tuple[int, ...]:
     """``(rows, M, A, G)``: the table's layout while training (module docstring)."""
     g_count, rows, m, n_actions = goal_table_shape(task)
@@ -331,14 +296,9 @@ def train_goals(
                            epsilons, episode, last, budget, rng, lengths)
 
     result = run_chunks(chunk, task, config, shape, progress, state, chunk_seconds, until)
-    result.q = close_moves(result.q.transpose(3, 0, 1, 2), task.graph, config.gamma, config.untried_value(),
-                           occupied_stays(task))
+    q = np.ascontiguousarray(result.q.transpose(3, 0, 1, 2))
+    if config.plan_moves:  # the training state keeps the learnt moves, so a resumed run ends with the same table
+        levels = table_index(task).levels()
+        q = np.stack([plan_moves(table, levels, task.graph, config.gamma) for table in q])
+    result.q = q
     return result
-
-
-def occupied_stays(task: HerdingTask) -> np.ndarray:
-    """``(rows, M)`` bool: the Stays the move closure may send the leader to, those at a vertex of level 1 or more
-    in the row group (every follower count that rounds to it is positive, so the Stay is never masked there);
-    the last group, for levels outside the index, allows all (module docstring)."""
-    levels = table_index(task).levels()
-    return np.vstack([levels > 0, np.ones((1, task.n_vertices), dtype=bool)])

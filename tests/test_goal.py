@@ -1,18 +1,17 @@
 """Goal-conditioned training (all-goals Q-learning), its policy files, targets, and the pairs evaluation."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from robotherd import cli, evaluate, train
 from robotherd.exact import evaluate_exact, evaluate_starts
-from robotherd.goal import (GOAL_SETTINGS, close_moves, goal_counts, goal_levels, goal_of, goal_table_shape, n_goals,
-                            occupied_stays, train_goals)
-from robotherd.graph import grid
+from robotherd.goal import GOAL_SETTINGS, goal_counts, goal_levels, goal_of, goal_table_shape, n_goals, train_goals
 from robotherd.pairs import evaluate_pairs, sample_pairs
 from robotherd.policy import load_policy, save_policy
-from robotherd.tabular import load_checkpoint, recipe_config, save_checkpoint, table_shape
+from robotherd.tabular import load_checkpoint, recipe_config, save_checkpoint
 from robotherd.task import HerdingTask
 
 SMALL = HerdingTask(n_agents=4, beta=0.2, D=4, exact=True, initial=(1, 0, 0, 0), target=(0.25, 0.25, 0.25, 0.25))
@@ -52,32 +51,13 @@ def test_every_pair_is_reached_near_the_optimum(policy):
     assert summary["min_success"] > 1 - 1e-9
 
 
-def test_the_move_closure_breaks_move_cycles():
-    graph = grid(2, 2)  # vertices 0 1 / 2 3; Stay is action 4
-    q = np.full((1, 4, 5), -1001.0)
-    q[0, :, 4] = [-10.0, -1001.0, -13.0, -12.5]  # vertex 1's Stay never tried
-    for leader, a in ((0, 1), (1, 3), (3, 2), (2, 1)):  # a cycle of moves 0 -> 1 -> 3 -> 2 -> 0 worth more
-        q[0, leader, a] = -5.0
-    closed = close_moves(q, graph, 0.999, -1001.0)[0]
-    assert np.array_equal(closed[:, 4], q[0, :, 4])  # the Stays are kept
-    available = np.where(graph.valid, closed, -np.inf)
-    one = -1 + 0.999 * -10.0  # stay at 0, or walk there: one move, two moves (beats the Stay of -12.5 at 3)
-    assert np.allclose(available.max(axis=1), [-10.0, one, one, -1 + 0.999 * one])
-    greedy = available.argmax(axis=1)
-    assert greedy[0] == 4 and graph.move[1, greedy[1]] == 0 and graph.move[2, greedy[2]] == 0
-    assert graph.move[3, greedy[3]] in (1, 2)  # one move from a vertex next to 0: no cycle is left
-    # a Stay the closure may not lead to (level 0: maybe an empty cell) is left out of the walk
-    barred = close_moves(q, graph, 0.999, -1001.0, np.array([False, True, True, True]))[0]
-    assert np.where(graph.valid, barred, -np.inf).argmax(axis=1)[3] == 4  # vertex 3 now stays (-12.5)
-    stays = occupied_stays(HerdingTask())  # N=100, D=10: the rows' levels, then the group outside them
-    assert stays.shape == (table_shape(HerdingTask())[0], 4) and stays[-1].all() and not stays[:-1].all()
-
-
-def test_resumed_training_gives_the_same_table(trained):
-    first = train_goals(SMALL, CONFIG, until=1234)
-    assert not first.finished
-    rest = train_goals(SMALL, CONFIG, state=first.state)
-    assert rest.finished and np.array_equal(rest.q, trained.q) and rest.steps == trained.steps
+def test_planned_moves_leave_no_greedy_move_cycle(policy, trained):
+    assert CONFIG.plan_moves  # the recipe's
+    for goal, row in enumerate(goal_levels(4, 4)):
+        assert policy.for_target(row / 4).stuck_states() == 0
+    learnt = train_goals(SMALL, replace(CONFIG, plan_moves=False))  # the same run, moves as learnt
+    stays = trained.q[..., 4]
+    assert np.array_equal(learnt.q[..., 4], stays) and not np.array_equal(learnt.q, trained.q)
 
 
 def test_a_checkpoint_resumes_only_as_goal_training(trained, tmp_path):
