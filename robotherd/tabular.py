@@ -306,10 +306,10 @@ tried) that is pessimistic where untried once learnt (no untried action is ever 
 cell (no greedy no-op) and planned moves (no move-only cycle), so no greedy walk is trapped; half the episodes
 from random compositions (the states other starts meet); epsilon and alpha decaying linearly to 0 and 0.01.
 
-Why 5,000,000 episodes (about 180-250 M TD steps, 35-55 s on the shared 2-core machine): at N = 100 the
+Why 5,000,000 episodes (about 90-250 M TD steps, 13-25 s on one core of the shared machine): at N = 100 the
 table sees the counts only through ``F`` (N/D = 10 or 5 followers per level), and the greedy policies a run
 ends with fall into a few basins. With D = 10, beta = 0.05 the good one is 1.027x the optimum; the bad one
-(1.114x) keeps a convention, "work on cell 0 first": a leader that starts on cell 3 walks to cell 0, and it
+(1.113x) keeps a convention, "work on cell 0 first": a leader that starts on cell 3 walks to cell 0, and it
 leaves cell 0 at ``F = (2, 2, 2, 4)`` for cell 3 and comes back (the optimum's regret of each greedy action,
 weighted by the policy's occupancy, puts 0.5 iterations on the first and 1.5 on the second). The convention
 holds itself up: a Stay at cell 3 is followed, in the next row group, by the walk to cell 0 anyway, so it is
