@@ -139,7 +139,12 @@ def _parser() -> cli.ArgumentParser:
 
 def _target(text: str) -> list[float] | str:
     """``any`` or a list of fractions (:func:`robotherd.cli.fraction_list`)."""
-    return "any" if text.strip().lower() == "any" else cli.fraction_list(text)
+    if text.strip().lower() == "any":
+        return "any"
+    try:
+        return cli.fraction_list(text)
+    except argparse.ArgumentTypeError as error:
+        raise argparse.ArgumentTypeError(f"{error}, nor 'any'") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

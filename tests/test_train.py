@@ -77,6 +77,7 @@ def test_resume_refuses_other_settings(tmp_path):
                                        (["--alpha", "3"], "'3'"), (["--agents", "7", "--exact"], "N=7"),
                                        (["--mu", "0.1", "--exact"], "not allowed"),
                                        (["--initial", "0.5,0.5"], "initial"),
+                                       (["--target", "foo"], "nor 'any'"),
                                        (["--episodes", "1000000000000"], "over the limit of 50000000"),
                                        (["--D", "1000"], "the limit is 2 GiB")])  # before the progress bar
 def test_bad_values_one_line_exit_2(tmp_path, bad, word):
