@@ -77,14 +77,17 @@ __all__ = ["GOAL_SETTINGS", "check_goal_training", "default_target", "goal_count
 
 
 GOAL_SETTINGS = dict(epsilon=1.0, epsilon_decay="none", episodes=1_200_000, max_iterations=25,
-                     alpha_decay="exponential", alpha_min=0.001, random_starts=1.0)
+                     alpha_decay="exponential", alpha_min=0.001, random_starts=1.0, symmetric=False,
+                     commit_stays=False)
 """What ``--target any`` changes in a recipe's settings, unless given explicitly (:mod:`robotherd.train`; with
 the ``robotherd`` recipe's alpha 0.3, gamma 0.999, time reward, optimistic table and masked no-op Stays): uniformly
 random behaviour (epsilon 1: all-goals Q-learning is off-policy, and every goal then sees every action tried),
 1.2 M episodes of at most 25 iterations from uniformly random starts (about 30 M steps; short episodes keep the
 visits near the uniform start distribution, so concentrated distributions are learnt as well as spread ones), and
 alpha decaying exponentially from 0.3 to 0.001 (the noise of the Stay entries, whose outcomes are random, is
-what sets a greedy choice wrong; a linear decay to 0.01 left 1% of the pairs trapped at N=10)."""
+what sets a greedy choice wrong; a linear decay to 0.01 left 1% of the pairs trapped at N=10). The all-goals
+learner updates one step for every target at once, so it neither ties the table (the symmetries differ from
+target to target) nor commits Stays (a run of Stays ends at a different step for each target's terminal set)."""
 
 
 def n_goals(D: int, m: int) -> int:
@@ -159,6 +162,10 @@ def check_goal_training(task: HerdingTask, config: TrainConfig) -> None:
                          f"{config.reward!r}: use --recipe robotherd (or --reward time)")
     if config.model != "dtmc":
         raise ValueError(f"training for any target runs on the count chain; model is {config.model!r}")
+    for name, flag in (("symmetric", "--no-symmetric"), ("commit_stays", "--no-commit-stays")):
+        if getattr(config, name):
+            raise ValueError(f"training for any target updates one step for every target at once; {name} is "
+                             f"True: use {flag}")
     goal_counts(task)
     _check_table_size(task)
     shape = goal_table_shape(task)
@@ -213,7 +220,7 @@ def _goal_chunk(q, rule, task, goal_counts, goal_fractions, alphas, epsilons, fi
     n, level_table, sq_table, target_fractions = task.n, task.level_table, task.sq_table, task.target_fractions
     dense, table, starts, lookup, first_sum, unseen = (task.row_dense, task.row_table, task.row_starts,
                                                        task.row_lookup, task.row_first_sum, task.unseen)
-    _, gamma, max_iterations, _, mask_noops, random_starts = rule
+    _, gamma, max_iterations, _, mask_noops, random_starts, _ = rule
     steps = 0
     e = first
     while e < last and steps < step_budget:

@@ -37,6 +37,20 @@ draws its next action from the updated table (Sutton and Barto's boxed algorithm
 or, for an exact target, the counts equal ``N T``) the target is ``R`` alone; an episode cut at ``max_iterations``
 bootstraps as usual.
 
+Committed Stays (``commit_stays``): a Stay that leaves the row group unchanged (``F`` as it was) is taken again,
+without a choice, until ``F`` changes, the episode ends, the cap is reached or (with ``mask_noops``) the cell
+empties; the run of ``j`` Stays makes one update, a semi-Markov one (Sutton, Precup and Singh 1999, options)::
+
+    Q(S,Stay) <- Q(S,Stay) + alpha [R_1 + gamma R_2 + ... + gamma^(j-1) R_j + gamma^j Q(S',A') - Q(S,Stay)]
+
+with ``A'`` as above. Why: the table sees the counts only through ``F``, so a greedy policy that stays in a row
+stays again while the row is unchanged: in the row, Stay means "Stay until F changes". The one-step update
+values it as "Stay once, then the row's best action" instead, a plan no policy of the table can carry out, and
+where the row's best action is to walk away, a Stay that must be repeated to pay off (a cell 5 followers above
+its target at D = 10, N = 100 needs several) is valued as one Stay and a walk, below walking now. Committed, the
+value of a Stay is the value of what the greedy policy does. (With ``D = N`` a row is a count state, and
+repeating the Stay loses nothing: the state and so the best action are unchanged.) Exploration acts between runs.
+
 Episodes and randomness
     Every episode starts from the task's initial counts with the leader at a vertex drawn uniformly
     (``floor(M U)``, one uniform); with ``random_starts`` > 0 that fraction of the episodes starts instead from a
@@ -84,6 +98,7 @@ from robotherd.files import NPZ_READ_ERRORS, atomic_savez
 from robotherd.planning import plan_moves
 from robotherd.sampling import uniform_int
 from robotherd.swarm import mean_field_step_inplace, repel
+from robotherd.symmetry import orbit_tables, task_symmetries
 from robotherd.task import REWARDS, HerdingTask, counts_terminal, level, squared_error
 
 __all__ = [
@@ -190,6 +205,12 @@ class TrainConfig:
             (:func:`robotherd.planning.plan_moves`: moves are deterministic and cost one iteration, so walking is
             a shortest-path problem inside a row group), which makes every greedy walk of moves end with a Stay
             on a cell holding followers: no move-only cycle. Needs the time reward and gamma < 1.
+        symmetric: tie the table over the task's symmetries (:mod:`robotherd.symmetry`): each TD update is
+            written to every mirror image of its entry, so that ``Q(p s, p a) = Q(s, a)`` for every symmetry
+            ``p`` (the optimal values have it) and mirror branches of a symmetric task share their values.
+        commit_stays: a Stay that leaves ``F`` unchanged is repeated until ``F`` changes, with one semi-Markov
+            update for the run (module docstring): the value of a Stay is then that of the greedy policy's
+            repeated Stays.
     """
 
     algo: str = "sarsa"
@@ -209,6 +230,8 @@ class TrainConfig:
     random_starts: float = 0.0
     mask_noops: bool = False
     plan_moves: bool = False
+    symmetric: bool = False
+    commit_stays: bool = False
 
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
@@ -252,7 +275,7 @@ class TrainConfig:
         if self.q_init == "optimistic" and self.reward != "time":
             raise ValueError("q_init is 'optimistic' with the paper reward; it needs reward 'time' (a paper-reward "
                              "entry can stay 0 when updated, so untried ones could not be told apart)")
-        for name in ("mask_noops", "plan_moves"):
+        for name in ("mask_noops", "plan_moves", "symmetric", "commit_stays"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} is {getattr(self, name)!r}; it must be True or False")
         if self.plan_moves and (self.reward != "time" or self.gamma >= 1):
@@ -294,29 +317,36 @@ class TrainConfig:
 RECIPES: dict[str, dict] = {
     "paper": dict(alpha=0.3, gamma=0.9, epsilon=0.1, epsilon_decay="none", episodes=5000, max_iterations=5000,
                   reward="paper", alpha_decay="none", q_init="zero", random_starts=0.0, mask_noops=False,
-                  plan_moves=False),
+                  plan_moves=False, symmetric=False, commit_stays=False),
     "robotherd": dict(alpha=0.3, gamma=0.999, epsilon=0.3, epsilon_decay="linear", epsilon_min=0.0,
                       episodes=5_000_000, max_iterations=1000, reward="time", alpha_decay="linear", alpha_min=0.01,
-                      q_init="optimistic", random_starts=0.5, mask_noops=True, plan_moves=True),
+                      q_init="optimistic", random_starts=0.5, mask_noops=True, plan_moves=True, symmetric=True,
+                      commit_stays=True),
 }
 """Named sets of :class:`TrainConfig` values (:func:`recipe_config`). ``paper``: the paper's section 3 (the
 defaults). ``robotherd``: the recommended one, by exact evaluation near the optimum (README): the time reward
 (its optimum is the fewest iterations) with gamma near 1; an optimistic table while learning (every action gets
 tried) that is pessimistic where untried once learnt (no untried action is ever greedy), no Stay in an empty
 cell (no greedy no-op) and planned moves (no move-only cycle), so no greedy walk is trapped; half the episodes
-from random compositions (the states other starts meet); epsilon and alpha decaying linearly to 0 and 0.01.
+from random compositions (the states other starts meet); epsilon and alpha decaying linearly to 0 and 0.01; the
+table tied over the task's symmetries and Stays committed until ``F`` changes.
 
-Why 5,000,000 episodes (about 90-250 M TD steps, 13-25 s on one core of the shared machine): at N = 100 the
-table sees the counts only through ``F`` (N/D = 10 or 5 followers per level), and the greedy policies a run
-ends with fall into a few basins. With D = 10, beta = 0.05 the good one is 1.027x the optimum; the bad one
-(1.113x) keeps a convention, "work on cell 0 first": a leader that starts on cell 3 walks to cell 0, and it
-leaves cell 0 at ``F = (2, 2, 2, 4)`` for cell 3 and comes back (the optimum's regret of each greedy action,
-weighted by the policy's occupancy, puts 0.5 iterations on the first and 1.5 on the second). The convention
-holds itself up: a Stay at cell 3 is followed, in the next row group, by the walk to cell 0 anyway, so it is
-valued at one step more than walking now; only exploration that keeps going long enough at a rate that still
-changes the values gets out of it. At 1,000,000 episodes 2 of 8 runs (4 seeds, both algorithms) ended in the
-good basin, at 3,000,000 4 of 6, at 5,000,000 every one of 4; at N = 10 (no aliasing, D = N) 5,000,000 gives
-1.011x, as 1,000,000 did."""
+The last two are what the aliasing of ``F`` at N = 100 (N/D = 10 or 5 followers per level) asks for. Untied,
+the greedy policies a run ends with fall into basins: a convention such as "work on cell 0 first", where a leader
+that starts on cell 3 walks to cell 0, holds itself up, because the branch the learner neglects has stale values
+(:mod:`robotherd.symmetry`); at D = 20, beta = 0.05, 2 of 8 runs (Q-learning seeds 0-1, SARSA 0-5) ended at
+1.06x the optimum, the others at 1.037-1.045x, and 15-40 M episodes did not help. Tied, 14 of 14 runs
+(Q-learning seeds 0-7, SARSA 0-5) ended at 1.038-1.040x. Tied but one
+Stay at a time, D = 10 ended at 1.092x in every run: at ``F = (2, 2, 2, 4)`` with the leader on cell 0, a Stay
+there is valued as one Stay and then the row's best action, a walk to cell 3, so the leader walks at once
+instead of staying the several times cell 0 needs. Committed Stays value what the policy does (module
+docstring), and D = 10 ends at 1.0056x the optimum, under the F-based 23.64 the issue found (1.020x).
+
+Measured by ``benchmarks/bench_recipe.py`` (exact evaluation, seeds 0-2, both algorithms): N = 10, beta = 0.1,
+D = 10, exact target 1.0035-1.0111x; N = 100, mu = 0.0025, beta = 0.05: D = 10 1.0056x, D = 20 1.0379-1.0396x;
+beta = 0.1, D = 10 1.0117-1.0118x; no trapped state, P(T <= 1000) = 1 - 1e-15. Why 5,000,000 episodes (about
+90-250 M TD steps, 8-18 s on one core of the shared machine): at N = 10 (no aliasing, D = N) 1,000,000 gave
+1.0048-1.0239x (seeds 0-1), over the 1.02x asked; at N = 100 1,000,000 gave the same figures as 5,000,000."""
 
 
 def recipe_config(recipe: str, **settings) -> TrainConfig:
@@ -495,6 +525,8 @@ class TaskArrays(NamedTuple):
         sq_table: ``(M, N+1)``, ``(c/N - T_v)^2`` per vertex and count (empty with ``level_table``).
         row_dense, row_table, row_starts, row_lookup, row_first_sum, unseen: the table's
             :class:`robotherd.compositions.LevelIndex` (its ``kernel`` and size, for :func:`state_row`).
+        orbit_rows, orbit_actions: the orbits a tied table writes each update to
+            (:func:`robotherd.symmetry.orbit_tables`); ``(0, 0)`` and ``(0, M, A)`` when it is untied.
     """
 
     initial: np.ndarray
@@ -518,6 +550,8 @@ class TaskArrays(NamedTuple):
     row_lookup: np.ndarray
     row_first_sum: int
     unseen: int
+    orbit_rows: np.ndarray
+    orbit_actions: np.ndarray
 
 
 @numba.njit(cache=True)
@@ -533,10 +567,17 @@ def _lookup_tables(m, n, D, target_fractions):
     return level_table, sq_table
 
 
-def task_arrays(task: HerdingTask, tables: bool = True, index: LevelIndex | None = None) -> TaskArrays:
+def task_arrays(task: HerdingTask, tables: bool = True, index: LevelIndex | None = None,
+                symmetric: bool = False) -> TaskArrays:
     """``task`` as :class:`TaskArrays` for a table with rows ``index`` (default :func:`table_index` of the task);
-    ``tables=False`` (or N > 2^16) leaves the per-count lookup tables empty."""
+    ``tables=False`` (or N > 2^16) leaves the per-count lookup tables empty; ``symmetric`` gives the orbits of
+    the task's symmetries (:mod:`robotherd.symmetry`) for a tied table."""
     index = table_index(task) if index is None else index
+    if symmetric:
+        orbit_rows, orbit_actions = orbit_tables(task, index, task_symmetries(task))
+    else:
+        orbit_rows = np.zeros((0, 0), dtype=np.int64)
+        orbit_actions = np.zeros((0, task.n_vertices, task.graph.n_actions), dtype=np.int64)
     m, n = task.n_vertices, task.n_agents
     target_fractions = task.target_fractions.astype(np.float64)
     if tables and n <= _INDEX_TABLE_N:
@@ -547,7 +588,7 @@ def task_arrays(task: HerdingTask, tables: bool = True, index: LevelIndex | None
     return TaskArrays(task.initial_counts.astype(np.int64), int(n), bool(task.exact),
                       task.kernel_target_counts.astype(np.int64), target_fractions, float(task.mu), int(task.D),
                       task.graph.move, int(task.graph.stay), task.rates.kernel, task.rates.beta, options, n_options,
-                      level_table, sq_table, *index.kernel, index.size)
+                      level_table, sq_table, *index.kernel, index.size, orbit_rows, orbit_actions)
 
 
 @numba.njit(cache=True, inline="always")
@@ -595,8 +636,14 @@ def _fractions_terminal(fractions, n, sq, exact, target_counts, mu):
 
 
 @numba.njit(cache=True, inline="always")
-def _td_update(q, s, a, target, alpha):
-    q[s, a] += alpha * (target - q[s, a])
+def _td_update(q, s, a, target, alpha, orbit_rows, orbit_actions):
+    """``Q(s, a) <- Q(s, a) + alpha (target - Q(s, a))``, written to every entry of the orbit of ``(s, a)``
+    (:mod:`robotherd.symmetry`; the identity alone when the table is untied)."""
+    value = q[s, a] + alpha * (target - q[s, a])
+    q[s, a] = value
+    leader = s % orbit_actions.shape[1]
+    for g in range(1, orbit_rows.shape[0]):  # g = 0 is the identity, (s, a) itself
+        q[orbit_rows[g, s], orbit_actions[g, leader, a]] = value
 
 
 @numba.njit(cache=True, inline="always")
@@ -698,11 +745,13 @@ class LearningRule(NamedTuple):
     time_reward: bool
     mask_noops: bool
     random_starts: float
+    commit_stays: bool
 
     @classmethod
     def of(cls, config: TrainConfig) -> LearningRule:
         return cls(config.algo == "sarsa", float(config.gamma), int(config.max_iterations),
-                   config.reward == "time", bool(config.mask_noops), float(config.random_starts))
+                   config.reward == "time", bool(config.mask_noops), float(config.random_starts),
+                   bool(config.commit_stays))
 
 
 @numba.njit(cache=True, inline="always")
@@ -752,25 +801,34 @@ def _start_counts(counts, initial, n, random_starts, rng):
 
 
 @numba.njit(cache=True, inline="always")
-def _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, reward, s2, done, options, v, n, epsilon, k, rng):
+def _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, reward, s2, done, options, v, n, epsilon, k, rng,
+             orbit_rows, orbit_actions):
     """The TD update of ``Q(s, a)`` after the ``k``-th step, which gave ``reward`` and led to row ``s2`` (terminal
     when ``done``), and the next action among the available ``options[v, :n]``; returns it, or -1 when the episode
-    is over. SARSA draws the next action first and bootstraps from it; Q-learning bootstraps from the max and then
-    draws from the updated row (module docstring)."""
+    is over. ``reward`` and ``gamma`` are those of the whole step: after a committed run of j Stays, its discounted
+    reward and ``gamma^j``. SARSA draws the next action first and bootstraps from it; Q-learning bootstraps from
+    the max and then draws from the updated row (module docstring)."""
     if done:
-        _td_update(q, s, a, reward, alpha)
+        _td_update(q, s, a, reward, alpha, orbit_rows, orbit_actions)
         return -1
     best, first, ties, mask = _row_max(q, s2, options, v, n)
     if sarsa:
         a2 = _choose(_draw(epsilon, ties, rng), epsilon, options, v, n, first, ties, mask)
-        _td_update(q, s, a, reward + gamma * q[s2, a2], alpha)
+        _td_update(q, s, a, reward + gamma * q[s2, a2], alpha, orbit_rows, orbit_actions)
         return -1 if k >= max_iterations else a2
-    _td_update(q, s, a, reward + gamma * best, alpha)
+    _td_update(q, s, a, reward + gamma * best, alpha, orbit_rows, orbit_actions)
     if k >= max_iterations:
         return -1
     if s2 == s:  # the update changed the row the next action is chosen from
         best, first, ties, mask = _row_max(q, s2, options, v, n)
     return _choose(_draw(epsilon, ties, rng), epsilon, options, v, n, first, ties, mask)
+
+
+@numba.njit(cache=True, inline="always")
+def _run_goes_on(rule, done, changed, k, emptied):
+    """Whether a run of Stays takes one more (module docstring, committed Stays): only with ``commit_stays``, while
+    the episode goes on, the row group is unchanged, the cap is not reached and the leader's cell holds followers."""
+    return rule.commit_stays and not (done or changed or k >= rule.max_iterations or emptied)
 
 
 @numba.njit(cache=True, inline="always")
@@ -783,7 +841,7 @@ def _dtmc_episode(q, rule, task, alpha, epsilon, counts, levels, rng):
     n, level_table, sq_table, target_fractions = task.n, task.level_table, task.sq_table, task.target_fractions
     dense, table, starts, lookup, first_sum, unseen = (task.row_dense, task.row_table, task.row_starts,
                                                        task.row_lookup, task.row_first_sum, task.unseen)
-    sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts = rule
+    sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts, commit_stays = rule
     leader = uniform_int(m, rng)
     _start_counts(counts, task.initial, n, random_starts, rng)
     sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
@@ -796,17 +854,25 @@ def _dtmc_episode(q, rule, task, alpha, epsilon, counts, levels, rng):
     k = 0
     while a >= 0:
         done = False
+        reward, discount = 0.0, 1.0  # the step's (or run of Stays') discounted reward, and gamma^(its length)
         if a == stay:
-            repel(counts, leader, repulsion, rng)
-            sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
-            done = counts_terminal(counts, sq, exact, target_counts, mu)
-            group = level_group(levels, D, dense, table, starts, lookup, first_sum, unseen)
+            before, going = group, True
+            while going:  # one Stay, or with commit_stays the Stays until the group changes (module docstring)
+                repel(counts, leader, repulsion, rng)
+                sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
+                done = counts_terminal(counts, sq, exact, target_counts, mu)
+                group = level_group(levels, D, dense, table, starts, lookup, first_sum, unseen)
+                k += 1
+                reward, discount = reward + discount * (-1.0 if time_reward else -sq), discount * gamma
+                going = _run_goes_on(rule, done, group != before, k, mask_noops and counts[leader] == 0)
         else:
             leader = move[leader, a]
-        k += 1
+            k += 1
+            reward, discount = -1.0 if time_reward else -sq, gamma
         s2 = group * m + leader  # only a Stay changes F, hence the group
-        a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -1.0 if time_reward else -sq, s2, done, options,
-                     leader, n_choices(n_options, leader, mask_noops, counts[leader] == 0), epsilon, k, rng)
+        a = _td_step(q, sarsa, alpha, discount, max_iterations, s, a, reward, s2, done, options,
+                     leader, n_choices(n_options, leader, mask_noops, counts[leader] == 0), epsilon, k, rng,
+                     task.orbit_rows, task.orbit_actions)
         s = s2
     return k
 
@@ -822,7 +888,7 @@ def _meanfield_episode(q, rule, task, alpha, epsilon, counts, fractions, levels,
     neighbours, beta = task.repulsion[0], task.beta
     dense, table, starts, lookup, first_sum, unseen = (task.row_dense, task.row_table, task.row_starts,
                                                        task.row_lookup, task.row_first_sum, task.unseen)
-    sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts = rule
+    sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts, commit_stays = rule
     leader = uniform_int(m, rng)
     _start_counts(counts, task.initial, n, random_starts, rng)
     for v in range(m):
@@ -837,17 +903,25 @@ def _meanfield_episode(q, rule, task, alpha, epsilon, counts, fractions, levels,
     k = 0
     while a >= 0:
         done = False
+        reward, discount = 0.0, 1.0  # as in _dtmc_episode
         if a == stay:
-            mean_field_step_inplace(fractions, leader, a, move, stay, neighbours, beta)
-            sq = observe_fractions(fractions, D, target_fractions, levels)
-            done = _fractions_terminal(fractions, n, sq, exact, target_counts, mu)
-            group = level_group(levels, D, dense, table, starts, lookup, first_sum, unseen)
+            before, going = group, True
+            while going:
+                mean_field_step_inplace(fractions, leader, a, move, stay, neighbours, beta)
+                sq = observe_fractions(fractions, D, target_fractions, levels)
+                done = _fractions_terminal(fractions, n, sq, exact, target_counts, mu)
+                group = level_group(levels, D, dense, table, starts, lookup, first_sum, unseen)
+                k += 1
+                reward, discount = reward + discount * (-1.0 if time_reward else -sq), discount * gamma
+                going = _run_goes_on(rule, done, group != before, k, mask_noops and fractions[leader] == 0.0)
         else:
             leader = move[leader, a]
-        k += 1
+            k += 1
+            reward, discount = -1.0 if time_reward else -sq, gamma
         s2 = group * m + leader  # only a Stay changes F, hence the group
-        a = _td_step(q, sarsa, alpha, gamma, max_iterations, s, a, -1.0 if time_reward else -sq, s2, done, options,
-                     leader, n_choices(n_options, leader, mask_noops, fractions[leader] == 0.0), epsilon, k, rng)
+        a = _td_step(q, sarsa, alpha, discount, max_iterations, s, a, reward, s2, done, options,
+                     leader, n_choices(n_options, leader, mask_noops, fractions[leader] == 0.0), epsilon, k, rng,
+                     task.orbit_rows, task.orbit_actions)
         s = s2
     return k
 
@@ -919,7 +993,8 @@ def train(
     shape = table_shape(task, config.model)
     if task.graph.n_actions > 62:
         raise ValueError(f"the graph has {task.graph.n_actions} actions; the trainer handles at most 62")
-    arrays = task_arrays(task, tables=config.model == "dtmc", index=table_index(task, config.model))
+    arrays = task_arrays(task, tables=config.model == "dtmc", index=table_index(task, config.model),
+                         symmetric=config.symmetric)
     rule = LearningRule.of(config)
     meanfield = config.model == "meanfield"
     m = task.n_vertices

@@ -56,7 +56,8 @@ PROG = "python -m robotherd.train"
 _PAPER = recipe_config("paper")
 _ROBOTHERD = RECIPES["robotherd"]
 _TUNABLE = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "episodes", "max_iterations", "reward",
-            "alpha_decay", "alpha_min", "q_init", "random_starts", "mask_noops", "plan_moves")
+            "alpha_decay", "alpha_min", "q_init", "random_starts", "mask_noops", "plan_moves", "symmetric",
+            "commit_stays")
 """The settings a recipe gives and an explicit option overrides."""
 
 
@@ -121,6 +122,12 @@ def _parser() -> cli.ArgumentParser:
     p.add_argument("--plan-moves", action=argparse.BooleanOptionalAction,
                    help=f"recompute the written table's move values from its Stay values (shortest walks inside a "
                         f"row group), so no greedy walk of moves loops; needs --reward time {_both('plan_moves')}")
+    p.add_argument("--symmetric", action=argparse.BooleanOptionalAction,
+                   help=f"tie the table over the task's symmetries (graph automorphisms that keep the rates and "
+                        f"the target): each update is written to every mirror image {_both('symmetric')}")
+    p.add_argument("--commit-stays", action=argparse.BooleanOptionalAction,
+                   help=f"repeat a Stay that leaves F unchanged until F changes, with one update for the run "
+                        f"{_both('commit_stays')}")
     p.add_argument("--seed", type=cli.non_negative_int, default=_PAPER.seed, help="seed of the run's generator")
     p.add_argument("--out", type=Path, required=True, metavar="PATH",
                    help=f"policy file to write (.npz), checked before training; {files.FOLDERS_CREATED}")

@@ -16,7 +16,7 @@ from robotherd.task import HerdingTask
 
 SMALL = HerdingTask(n_agents=4, beta=0.2, D=4, exact=True, initial=(1, 0, 0, 0), target=(0.25, 0.25, 0.25, 0.25))
 CONFIG = recipe_config("robotherd", algo="qlearning", episodes=4000, max_iterations=100, epsilon=1.0,
-                       epsilon_decay="none", random_starts=1.0, seed=0)
+                       epsilon_decay="none", random_starts=1.0, symmetric=False, commit_stays=False, seed=0)
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +72,9 @@ def test_a_checkpoint_resumes_only_as_goal_training(trained, tmp_path):
 def test_settings_it_refuses():
     for config, word in ((recipe_config("robotherd", algo="sarsa"), "qlearning"),
                          (recipe_config("paper", algo="qlearning"), "time reward"),
-                         (recipe_config("robotherd", algo="qlearning", model="meanfield"), "count chain")):
+                         (recipe_config("robotherd", algo="qlearning", model="meanfield"), "count chain"),
+                         (replace(CONFIG, symmetric=True), "no-symmetric"),
+                         (replace(CONFIG, commit_stays=True), "no-commit-stays")):
         with pytest.raises(ValueError, match=word):
             train_goals(SMALL, config)
 

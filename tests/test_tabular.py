@@ -262,3 +262,29 @@ def test_qlearning_chooses_from_the_updated_row_after_a_step_that_returns_to_its
     q[both, 1, [0, 4]] = [100.0, -50.0]  # leader with the robots: Left
     result = train(task, config, state=state).q.reshape(q.shape)
     assert result[both, 0, 1] in (49.5, 1.75)
+
+
+@pytest.mark.parametrize("algo", ["sarsa", "qlearning"])
+def test_committed_stays_make_one_semi_markov_update_per_run(algo):
+    # 1x2 grid, 10 followers from (10, 0), target (0, 1) with mu = 0.3: the episode ends when n_1 >= 5, which is
+    # also when F = floor(n / 10 + 1/2) (D = 1) first changes, from (1, 0) to (0, 1). So the leader, once on
+    # cell 0 with Stay greedy, stays until the end: committed, that run of j Stays is one update to the terminal,
+    # Q = -(1 + gamma + ... + gamma^(j-1)) with alpha = 1; one Stay at a time, the last update is -1.
+    left, right, stay = 0, 1, 4  # grid actions Left, Right, Up, Down, Stay
+    task = HerdingTask(grid(1, 2), 0.1, 10, (1.0, 0.0), (0.0, 1.0), D=1, mu=0.3)
+    shape = table_shape(task)
+    start = table_index(task).row([1, 0])
+    final = {}
+    for commit in (True, False):
+        config = TrainConfig(algo=algo, alpha=1.0, gamma=0.5, epsilon=0.0, episodes=1, max_iterations=100, seed=4,
+                             reward="time", mask_noops=True, commit_stays=commit)
+        state = new_state(task, config)
+        q = state.q.reshape(shape)
+        q[start, 0, [right, stay]] = [-10.0, -0.5]  # Stay greedy on cell 0; on the empty cell 1 only Left
+        result = train(task, config, state=state)
+        walked = int(result.q[start, 1, left] != 0.0)  # the leader started on cell 1 and walked over first
+        final[commit] = (result.q[start, 0, stay], result.lengths[0] - walked)
+    value, stays = final[True]
+    assert stays >= 2
+    assert value == pytest.approx(-(1 - 0.5**stays) / (1 - 0.5))
+    assert final[False][0] == -1.0 and final[False][1] == stays  # the same run of Stays, one update each
