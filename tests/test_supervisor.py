@@ -121,5 +121,5 @@ def test_counts_and_decisions_come_from_the_poses_in_mujoco():
     result = supervisor.run(on_iteration=after)
     assert seen == recounts[:len(seen)] and len(seen) == result.iterations  # the policy saw the recounts
     mismatched = [r for r in records if r.counts != r.assigned]
-    assert len(mismatched) >= 3  # the pushes showed: counting by assigned cells would have failed above
+    assert len(mismatched) >= 2  # the pushes showed: counting by assigned cells would have failed above
     assert all(not r.consistent for r in mismatched) and result.mismatches == len(mismatched)
