@@ -81,7 +81,7 @@ def task_symmetries(task: HerdingTask) -> np.ndarray:
             found.append(list(image))
             if len(found) > MAX_SYMMETRIES:
                 raise ValueError(f"the task has more than {MAX_SYMMETRIES} symmetries; train it untied "
-                                 f"(symmetric=False)")
+                                 f"(--no-symmetric, or symmetric=False)")
             return
         for w in range(m):
             if not used[w] and fits(v, w):

@@ -50,6 +50,8 @@ where the row's best action is to walk away, a Stay that must be repeated to pay
 its target at D = 10, N = 100 needs several) is valued as one Stay and a walk, below walking now. Committed, the
 value of a Stay is the value of what the greedy policy does. (With ``D = N`` a row is a count state, and
 repeating the Stay loses nothing: the state and so the best action are unchanged.) Exploration acts between runs.
+The step counts (``steps``, episode lengths, steps per second) still count iterations: a run of j Stays is j
+steps and one update.
 
 Episodes and randomness
     Every episode starts from the task's initial counts with the leader at a vertex drawn uniformly

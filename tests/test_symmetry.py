@@ -97,3 +97,11 @@ def test_a_tied_run_keeps_every_orbit_equal_and_an_untied_one_does_not(algo):
 def test_symmetric_must_be_a_bool():
     with pytest.raises(ValueError, match="symmetric"):
         TrainConfig(symmetric="yes")
+
+
+def test_too_many_symmetries_are_refused_with_a_hint():
+    # the complete graph on 6 vertices with a uniform target: all 720 permutations
+    complete = from_adjacency({v: list(range(6)) for v in range(6)})
+    task = HerdingTask(complete, 0.05, 6, initial=(1.0, 0, 0, 0, 0, 0), target=(1 / 6,) * 6, D=6)
+    with pytest.raises(ValueError, match="no-symmetric"):
+        task_symmetries(task)
