@@ -157,8 +157,13 @@ class Job:
 
     @property
     def id(self) -> str:
-        """``ALGO-bBETA-nN-dD-muMU-sSEED-HASH``: readable main settings and 10 hex digits of all of them."""
-        digest = hashlib.sha256(json.dumps(self.settings(), sort_keys=True).encode()).hexdigest()[:10]
+        """``ALGO-bBETA-nN-dD-muMU-sSEED-HASH``: readable main settings and 10 hex digits of all of them and, for a
+        recipe other than the paper's, of the recipe's values, so that a job finished under a recipe since
+        changed is run again rather than taken for today's."""
+        identity = self.settings()
+        if self.recipe != "paper":
+            identity = identity | {"recipe_values": RECIPES[self.recipe]}
+        digest = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:10]
         model = "" if self.model == "dtmc" else f"-{self.model}"
         model += "" if self.recipe == "paper" else f"-{self.recipe}"
         return f"{self.algo}{model}-b{self.beta:g}-n{self.train_n}-d{self.D}-mu{self.mu:g}-s{self.seed}-{digest}"

@@ -266,3 +266,13 @@ def test_recipe_setting():
     assert parse_set("recipe=paper,robotherd") == ("recipe", ("paper", "robotherd"))
     with pytest.raises(ValueError, match="recipe"):
         parse_set("recipe=fast")
+
+
+def test_a_job_of_a_changed_recipe_is_a_new_job(monkeypatch):
+    from robotherd.tabular import RECIPES
+
+    paper, ours = Job(), Job(recipe="robotherd", episodes=20_000)
+    before = paper.id, ours.id
+    monkeypatch.setitem(RECIPES, "robotherd", RECIPES["robotherd"] | {"alpha_min": 0.02})
+    assert Job(recipe="robotherd", episodes=20_000).id != before[1]  # not skipped as done under the old values
+    assert Job().id == before[0]  # the paper's jobs keep the identity of sweeps from before recipes
