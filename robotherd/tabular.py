@@ -338,16 +338,16 @@ the greedy policies a run ends with fall into basins: a convention such as "work
 that starts on cell 3 walks to cell 0, holds itself up, because the branch the learner neglects has stale values
 (:mod:`robotherd.symmetry`); at D = 20, beta = 0.05, 2 of 8 runs (Q-learning seeds 0-1, SARSA 0-5) ended at
 1.06x the optimum, the others at 1.037-1.045x, and 15-40 M episodes did not help. Tied, 14 of 14 runs
-(Q-learning seeds 0-7, SARSA 0-5) ended at 1.038-1.040x. Tied but one
-Stay at a time, D = 10 ended at 1.092x in every run: at ``F = (2, 2, 2, 4)`` with the leader on cell 0, a Stay
-there is valued as one Stay and then the row's best action, a walk to cell 3, so the leader walks at once
-instead of staying the several times cell 0 needs. Committed Stays value what the policy does (module
+(Q-learning seeds 0-7, SARSA 0-5) ended at 1.038-1.040x. Tied but one Stay at a time, D = 10 ended at 1.092x in
+every run: at ``F = (2, 2, 2, 4)`` with the leader on cell 0, a Stay there is valued as one Stay and then the
+row's best action, a walk to cell 3, so the leader walks at once instead of staying the several times cell 0
+needs. Committed Stays value what the policy does (module
 docstring), and D = 10 ends at 1.0056x the optimum, under the F-based 23.64 the issue found (1.020x).
 
 Measured by ``benchmarks/bench_recipe.py`` (exact evaluation, seeds 0-2, both algorithms): N = 10, beta = 0.1,
 D = 10, exact target 1.0035-1.0111x; N = 100, mu = 0.0025, beta = 0.05: D = 10 1.0056x, D = 20 1.0379-1.0396x;
 beta = 0.1, D = 10 1.0117-1.0118x; no trapped state, P(T <= 1000) = 1 - 1e-15. Why 5,000,000 episodes (about
-90-250 M TD steps, 8-18 s on one core of the shared machine): at N = 10 (no aliasing, D = N) 1,000,000 gave
+90-250 M iterations, 7.7-16 s on one core of the shared machine): at N = 10 (no aliasing, D = N) 1,000,000 gave
 1.0048-1.0239x (seeds 0-1), over the 1.02x asked; at N = 100 1,000,000 gave the same figures as 5,000,000."""
 
 
@@ -843,7 +843,7 @@ def _dtmc_episode(q, rule, task, alpha, epsilon, counts, levels, rng):
     n, level_table, sq_table, target_fractions = task.n, task.level_table, task.sq_table, task.target_fractions
     dense, table, starts, lookup, first_sum, unseen = (task.row_dense, task.row_table, task.row_starts,
                                                        task.row_lookup, task.row_first_sum, task.unseen)
-    sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts, commit_stays = rule
+    sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts, _ = rule
     leader = uniform_int(m, rng)
     _start_counts(counts, task.initial, n, random_starts, rng)
     sq = observe_counts(counts, n, D, level_table, sq_table, target_fractions, levels)
@@ -890,7 +890,7 @@ def _meanfield_episode(q, rule, task, alpha, epsilon, counts, fractions, levels,
     neighbours, beta = task.repulsion[0], task.beta
     dense, table, starts, lookup, first_sum, unseen = (task.row_dense, task.row_table, task.row_starts,
                                                        task.row_lookup, task.row_first_sum, task.unseen)
-    sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts, commit_stays = rule
+    sarsa, gamma, max_iterations, time_reward, mask_noops, random_starts, _ = rule
     leader = uniform_int(m, rng)
     _start_counts(counts, task.initial, n, random_starts, rng)
     for v in range(m):
