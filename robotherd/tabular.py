@@ -643,9 +643,10 @@ def _td_update(q, s, a, target, alpha, orbit_rows, orbit_actions):
     (:mod:`robotherd.symmetry`; the identity alone when the table is untied)."""
     value = q[s, a] + alpha * (target - q[s, a])
     q[s, a] = value
-    leader = s % orbit_actions.shape[1]
-    for g in range(1, orbit_rows.shape[0]):  # g = 0 is the identity, (s, a) itself
-        q[orbit_rows[g, s], orbit_actions[g, leader, a]] = value
+    if orbit_rows.shape[0] > 1:  # g = 0 is the identity, (s, a) itself
+        leader = s % orbit_actions.shape[1]
+        for g in range(1, orbit_rows.shape[0]):
+            q[orbit_rows[g, s], orbit_actions[g, leader, a]] = value
 
 
 @numba.njit(cache=True, inline="always")
