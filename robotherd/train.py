@@ -226,7 +226,7 @@ def _main_network(args) -> int:
     initial = cli.as_fractions(args.initial, args.agents, "--initial") if args.initial is not None else \
         PAPER_INITIAL if m == 4 else (1.0,) + (0.0,) * (m - 1)
     task = HerdingTask(graph, args.beta, args.agents, tuple(initial), default_target(m, args.agents), args.D,
-                       args.mu, args.exact)
+                       args.mu, args.exact, args.tv)
     settings = [neural.Setting(graph, (args.agents,))] + [neural.Setting(grid(*shape), (n,)) for shape, n in args.mix]
     config = PPOConfig(envs=args.envs, rollout=args.rollout, updates=args.updates, learning_rate=args.learning_rate,
                        entropy=args.entropy, shaping=args.shaping, seed=args.seed)
@@ -255,7 +255,8 @@ def _main_network(args) -> int:
     if args.curve is not None:
         files.atomic_write(args.curve, neural.curve_csv(result.curve))
         if args.plot:
-            end = "exact targets" if task.exact else f"MSE < {task.mu:g}"
+            end = "exact targets" if task.exact else f"TV <= {task.tv:g}" if task.tv is not None else \
+                f"MSE < {task.mu:g}"
             shapes = ", ".join(f"{s.graph.shape[0]}x{s.graph.shape[1]} N={s.n_agents[0]}" for s in settings)
             title = f"ppo, {shapes}, beta={task.beta}, {end}, targets g/{task.D}; {config.envs} episodes in parallel"
             ended = [p for p in result.curve if p.mean_length > 0]  # a call in which no episode ended has no length

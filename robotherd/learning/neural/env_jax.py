@@ -11,9 +11,12 @@ action          ``a`` in ``0..A-1``, the graph's table (:attr:`robotherd.graph.G
                 sequential binomials ``m_k ~ Bin(n_l - m_1 - .. - m_{k-1}, c_k)``, ``c_k`` the rates' conditional
                 probabilities (:attr:`robotherd.graph.EdgeRates.conditional`); a move changes no count
 reward          -1 per iteration (the recipe's ``time`` reward)
-terminated      after the step, exact target: ``n = N g / G``; else ``MSE = mean_v (n_v / N - T_v)^2 < mu``, tested in
-                integers scaled by ``(N G)^2`` (``sum_v (G n_v - N g_v)^2 < mu M (N G)^2``; exact in float32 to
-                ``N G`` of a few thousand)
+terminated      after the step, exact target: ``n = N g / G``; with a ``tv``: ``TV = 1/2 sum_v |n_v / N - T_v| <=
+                tv`` (:func:`robotherd.chain.task.counts_terminal`'s rule, its tolerance
+                :data:`~robotherd.chain.task.TV_TOLERANCE` included), tested in integers, ``sum_v |G n_v - N g_v|
+                <= floor(2 N G (tv + TV_TOLERANCE))`` (the bound tabulated per N in float64: exact); else ``MSE =
+                mean_v (n_v / N - T_v)^2 < mu``, tested in integers scaled by ``(N G)^2`` (``sum_v (G n_v - N
+                g_v)^2 < mu M (N G)^2``; exact in float32 to ``N G`` of a few thousand)
 truncated       after ``max_steps`` iterations
 start           N uniform among ``n_agents``; the counts uniform over the compositions of N (stars and bars: the
                 ``M - 1`` bars at the smallest of ``N + M - 1`` uniforms); the goal uniform over the compositions of
@@ -39,8 +42,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from robotherd.chain.graph import Graph
-from robotherd.learning.neural.network import GraphArrays
 from robotherd.chain.sampling import TABLE_N
+from robotherd.chain.task import TV_TOLERANCE
+from robotherd.learning.neural.network import GraphArrays
 
 __all__ = ["EnvSpec", "EnvState", "JaxChain"]
 
@@ -53,10 +57,12 @@ class EnvSpec:
         graph: the graph.
         beta: the repulsion rate, one for every edge or a ``{(v, u): beta}`` mapping.
         n_agents: the swarm sizes N, one drawn uniformly per episode.
-        exact: episodes end on the exact target counts (``G`` must divide every N), else on ``MSE < mu``.
-        mu: the MSE threshold (dimensionless) when not exact.
+        exact: episodes end on the exact target counts (``G`` must divide every N), else on ``TV <= tv`` when
+            ``tv`` is given, else on ``MSE < mu``.
+        mu: the MSE threshold (dimensionless) when not exact and no ``tv``.
         target_levels: G, the targets are the compositions of G divided by G.
         max_steps: iterations per episode at most.
+        tv: the total-variation threshold, in (0, 1) (None: no TV rule).
     """
 
     graph: Graph
@@ -66,8 +72,14 @@ class EnvSpec:
     mu: float
     target_levels: int
     max_steps: int
+    tv: float | None = None
 
     def __post_init__(self) -> None:
+        if self.tv is not None:
+            if isinstance(self.tv, bool) or not isinstance(self.tv, (int, float)) or not 0 < self.tv < 1:
+                raise ValueError(f"tv is {self.tv!r}; it must be a number in (0, 1) (a total variation)")
+            if self.exact:
+                raise ValueError(f"tv={self.tv!r} and exact=True are two terminal rules; give one of them")
         if not self.n_agents or any(isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1
                                     for n in self.n_agents):
             raise ValueError(f"n_agents is {self.n_agents!r}; it must be one or more integers >= 1")
@@ -117,6 +129,9 @@ class JaxChain:
         self._row = jnp.asarray(rates.sampler_row.astype(np.int32))
         self._p = jnp.asarray(rates.conditional.astype(np.float32))
         self._sizes = jnp.asarray(np.array(spec.n_agents, dtype=np.int32))
+        if spec.tv is not None:  # floor(2 N G (tv + tolerance)) for N = 0 .. max N (module docstring)
+            scale = 2.0 * np.arange(self._n_max + 1, dtype=np.float64) * spec.target_levels
+            self._tv_bound = jnp.asarray(np.floor(scale * (spec.tv + TV_TOLERANCE)).astype(np.int32))
 
     @property
     def n_vertices(self) -> int:
@@ -166,21 +181,26 @@ class JaxChain:
         gap = counts * levels - goal * n
         if self.spec.exact:
             return jnp.all(gap == 0)
+        if self.spec.tv is not None:
+            return jnp.sum(jnp.abs(gap)) <= self._tv_bound[n]
         scale = (n * levels).astype(jnp.float32)
         return jnp.sum(gap.astype(jnp.float32) ** 2) < self.spec.mu * self.n_vertices * scale * scale
+
+    def advance(self, key, state: EnvState, action):
+        """``(stepped, terminated)``: the state ``action`` leads to (Stay: one repulsion drawn from ``key``) and
+        whether it meets the goal; no truncation, no reset (one episode)."""
+        stay = action == self.graph.stay
+        counts = jnp.where(stay, self.repel(key, state.counts, state.leader), state.counts)
+        stepped = EnvState(counts, self.graph.move[state.leader, action], state.goal, state.n_agents, state.t + 1)
+        return stepped, self.terminal(counts, state.goal, state.n_agents)
 
     def step(self, key, state: EnvState, action):
         """``(state', reward, terminated, truncated, stepped)`` after ``action`` (one episode; same-step
         autoreset): ``stepped`` is the state the action led to, which ``state'`` replaces when the episode
         ended (Gymnasium's final observation)."""
         k_repel, k_reset = jax.random.split(key)
-        stay = action == self.graph.stay
-        counts = jnp.where(stay, self.repel(k_repel, state.counts, state.leader), state.counts)
-        leader = self.graph.move[state.leader, action]
-        t = state.t + 1
-        terminated = self.terminal(counts, state.goal, state.n_agents)
-        truncated = ~terminated & (t >= self.spec.max_steps)
-        stepped = EnvState(counts, leader, state.goal, state.n_agents, t)
+        stepped, terminated = self.advance(k_repel, state, action)
+        truncated = ~terminated & (stepped.t >= self.spec.max_steps)
         fresh = self.reset(k_reset)
         done = terminated | truncated
         following = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped)

@@ -92,7 +92,7 @@ class Network:
         counts = np.asarray(counts)
         n = counts.sum(axis=1)
         x, mask = observe(counts, np.asarray(leader), np.asarray(target), n, self.task.exact, float(self.task.mu),
-                          self._graph)
+                          self._graph, tv=self.task.tv)
         return apply(self.params, x, mask, np.asarray(leader), self.config, self._graph)[0]
 
     def act(self, counts, leader: int, rng: np.random.Generator | None = None, epsilon: float = 0.0,

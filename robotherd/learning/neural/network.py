@@ -12,8 +12,8 @@ vertex, ``deg_v`` the number of neighbours of ``v`` (self-edge left out) and M t
 The first eight are the vertex's own (fractions scaled by M, so that a uniform swarm reads 1 on any grid; the
 excess in robots, which decides an exact target); the last four are the same at every vertex: the total variation
 ``TV = sum_v |s_v - T_v| / 2``, the distance to the terminal set ``E`` (exact target: ``clip(sum_v max(n_v - N T_v,
-0) / 4, 0, 1)``, the misplaced robots; ``MSE < mu``: ``clip(log10(MSE / mu), -2, 2) / 2``), whether the target is
-exact, and ``1 / sqrt(N)``.
+0) / 4, 0, 1)``, the misplaced robots; ``TV <= tv``: ``clip(log10(max(TV, 1e-6) / tv), -2, 2) / 2``; ``MSE < mu``:
+``clip(log10(MSE / mu), -2, 2) / 2``), whether the target is exact, and ``1 / sqrt(N)``.
 
 Network, hidden width H, ``L`` rounds (one set of round weights shared by every round), ``relu(x) = max(x, 0)``,
 ``norm`` a layer normalization without parameters (``(h - mean h) / sqrt(var h + 1e-5)`` over the H features)::
@@ -128,18 +128,19 @@ def init_params(key, config: NetworkConfig) -> dict:
     return params
 
 
-def observe(counts, leader, target, n_agents, exact, mu, graph: GraphArrays, xp=np):
+def observe(counts, leader, target, n_agents, exact, mu, graph: GraphArrays, xp=np, tv=None):
     """``(features, mask)`` of a batch: ``counts`` ``(B, M)``, ``leader`` ``(B,)`` int, ``target`` ``(B, M)``
-    fractions, ``n_agents`` ``(B,)``, ``exact`` bool (one for the batch), ``mu`` float. ``features`` is ``(B, M,
-    F)`` float32 (:func:`features`), ``mask`` ``(B, A)`` bool, the actions ``A_l`` (module docstring)."""
-    x = features(counts, leader, target, n_agents, exact, mu, graph, xp)
+    fractions, ``n_agents`` ``(B,)``, ``exact`` bool (one for the batch), ``mu`` float, ``tv`` the TV threshold or
+    None (the terminal rule: exact, else ``TV <= tv``, else ``MSE < mu``). ``features`` is ``(B, M, F)`` float32
+    (:func:`features`), ``mask`` ``(B, A)`` bool, the actions ``A_l`` (module docstring)."""
+    x = features(counts, leader, target, n_agents, exact, mu, graph, xp, tv)
     mask = graph.valid[leader]
     here = xp.take_along_axis(counts, leader[:, None], axis=1)[:, 0]
     stay = xp.arange(mask.shape[1]) == graph.stay
     return x, mask & ~(stay[None, :] & (here == 0)[:, None])
 
 
-def features(counts, leader, target, n_agents, exact, mu, graph: GraphArrays, xp=np):
+def features(counts, leader, target, n_agents, exact, mu, graph: GraphArrays, xp=np, tv=None):
     """``(B, M, F)`` float32: the module docstring's ``x_v`` for a batch (arguments of :func:`observe`)."""
     counts = counts.astype(xp.float32)
     n = xp.asarray(n_agents).astype(xp.float32)[:, None]
@@ -149,16 +150,18 @@ def features(counts, leader, target, n_agents, exact, mu, graph: GraphArrays, xp
     diff = s - target
     excess = counts - n * target
     leader_here = (xp.arange(m)[None, :] == leader[:, None]).astype(xp.float32)
-    tv = 0.5 * xp.abs(diff).sum(axis=1)
+    variation = 0.5 * xp.abs(diff).sum(axis=1)
     if exact:
         distance = xp.clip(xp.maximum(excess, 0.0).sum(axis=1) / 4.0, 0.0, 1.0)
+    elif tv is not None:
+        distance = xp.clip(xp.log10(xp.maximum(variation, 1e-6) / tv), -2.0, 2.0) / 2.0
     else:
         mse = (diff * diff).mean(axis=1)
         distance = xp.clip(xp.log10(xp.maximum(mse, 1e-12) / mu), -2.0, 2.0) / 2.0
     ones = xp.ones_like(s)
     local = [m * s, m * target, m * diff, xp.clip(excess, -4.0, 4.0) / 4.0, leader_here,
              (counts == 0).astype(xp.float32), ones * (graph.degree[None, :] / 4.0), diff]
-    shared = [tv, distance, xp.full(tv.shape, float(exact), dtype=xp.float32), 1.0 / xp.sqrt(n[:, 0])]
+    shared = [variation, distance, xp.full(variation.shape, float(exact), dtype=xp.float32), 1.0 / xp.sqrt(n[:, 0])]
     return xp.stack(local + [ones * g[:, None] for g in shared], axis=2).astype(xp.float32)
 
 

@@ -49,7 +49,8 @@ def train_network(task: HerdingTask, settings: Sequence[Setting], network: Netwo
     Raises:
         ValueError: a setting that cannot run (an exact target that is not whole at one of its N).
     """
-    chains = [JaxChain(EnvSpec(s.graph, task.beta, s.n_agents, task.exact, float(task.mu), task.D, max_steps))
+    chains = [JaxChain(EnvSpec(s.graph, task.beta, s.n_agents, task.exact, float(task.mu), task.D, max_steps,
+                                 task.tv))
               for s in settings]
     result = train_ppo(chains, network, config, progress)
     training = {"algo": "ppo", **config.to_dict(), "max_steps": max_steps,

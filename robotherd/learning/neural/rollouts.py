@@ -1,0 +1,117 @@
+"""A network leader's Monte Carlo test runs, batched in JAX: the grids where its table does not fit (8x8, N=1000).
+
+The protocol is :mod:`robotherd.judge.montecarlo`'s: every run starts from the task's start counts with the leader
+uniform over the vertices and follows the network's greedy action (the largest masked logit, the lowest action on
+a tie, as :meth:`robotherd.learning.neural.files.Network.act`) until the task's terminal rule (exact, ``TV <= tv``
+or ``MSE < mu``: :meth:`robotherd.learning.neural.env_jax.JaxChain.terminal`, the count core's test) or
+``max_iterations``; a start already terminal takes 0 iterations. The chain is
+:class:`robotherd.learning.neural.env_jax.JaxChain` (its :meth:`~JaxChain.advance`: the count core's moves and
+repulsion, no reset), the target ``T = g / G`` with ``G`` the smallest of N and D at which it is whole.
+
+Draws: run ``i`` takes the key ``fold_in(key(seed), i)``, its leader start from ``fold_in(k_i, 0)`` and the
+repulsion of iteration ``t`` (1, 2, ...) from ``fold_in(k_i, t)``, so a run's path depends on the seed and its
+index only, not on which runs share a batch: :func:`network_rollouts` steps ``chunk`` iterations of all unfinished
+runs at a time under one ``jit``, then drops the finished ones (the batch padded to ``runs`` or a power of 4 from
+64, so that few shapes are compiled).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from fractions import Fraction
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from robotherd.chain.task import HerdingTask
+from robotherd.learning.neural.env_jax import EnvSpec, EnvState, JaxChain
+from robotherd.learning.neural.files import Network
+from robotherd.learning.neural.network import apply, observe
+
+__all__ = ["network_rollouts", "target_levels"]
+
+
+def target_levels(task: HerdingTask) -> tuple[int, np.ndarray]:
+    """``(G, g)``: the task's target as a composition ``g`` of ``G`` (``T = g / G``), ``G`` the task's N if ``N T``
+    is whole, else its D if ``D T`` is; ``ValueError`` otherwise."""
+    t = np.asarray(task.target_fractions, dtype=np.float64)
+    for levels in (task.n_agents, task.D):
+        g = np.rint(t * levels)
+        if np.allclose(g, t * levels, rtol=0, atol=1e-9 * levels) and g.sum() == levels:
+            return int(levels), g.astype(np.int32)
+    raise ValueError(f"the target {[str(Fraction(x).limit_denominator(1000)) for x in t]} is not whole at "
+                     f"N={task.n_agents} nor D={task.D}: the JAX chain needs a target g/G")
+
+
+def _chunk_runner(network: Network, chain: JaxChain, chunk: int):
+    """A jitted ``(keys, state, done, iterations) -> (state, done, iterations)`` of ``chunk`` greedy iterations."""
+    params = {name: jnp.asarray(value) for name, value in network.params.items()}
+    spec, graph = chain.spec, chain.graph
+    target = chain.target
+
+    def one(carry, _):
+        keys, state, done, iterations = carry
+        x, mask = observe(state.counts, state.leader, target(state), state.n_agents, spec.exact, spec.mu, graph,
+                          jnp, spec.tv)
+        logits, _ = apply(params, x, mask, state.leader, network.config, graph, jnp)
+        action = jnp.argmax(logits, axis=1)
+        step_keys = jax.vmap(jax.random.fold_in)(keys, state.t + 1)
+        stepped, terminated = jax.vmap(chain.advance)(step_keys, state, action)
+        state = jax.tree.map(lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (new.ndim - 1)), old, new),
+                             stepped, state)
+        iterations = iterations + (~done).astype(jnp.int32)
+        return (keys, state, done | terminated, iterations), None
+
+    def run(keys, state, done, iterations):
+        (_, state, done, iterations), _ = jax.lax.scan(one, (keys, state, done, iterations), None, length=chunk)
+        return state, done, iterations
+
+    return jax.jit(run)
+
+
+def network_rollouts(network: Network, task: HerdingTask, runs: int, max_iterations: int, seed: int,
+                     chunk: int = 64, progress: Callable[[int], object] | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """``(iterations, terminated)``, ``(runs,)`` int64 and bool: the test runs of ``network`` on ``task`` (any graph,
+    N, beta, terminal rule; module docstring), each at most ``max_iterations`` iterations (a run that did not end
+    counts ``max_iterations``). ``progress(finished)`` is called after every chunk with the runs finished so far.
+
+    Raises:
+        ValueError: runs or max_iterations below 1, a negative seed, a target that is not ``g / G``.
+    """
+    for name, value in (("runs", runs), ("max_iterations", max_iterations), ("chunk", chunk)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} is {value!r}; it must be an integer >= 1")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed is {seed!r}; it must be an integer >= 0")
+    levels, goal = target_levels(task)
+    chain = JaxChain(EnvSpec(task.graph, task.beta, (task.n_agents,), task.exact, float(task.mu), levels,
+                             int(max_iterations), task.tv))
+    m = task.n_vertices
+    keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(jax.random.key(seed), jnp.arange(runs))
+    leaders = jax.vmap(lambda k: jax.random.randint(jax.random.fold_in(k, 0), (), 0, m))(keys).astype(jnp.int32)
+    counts = jnp.broadcast_to(jnp.asarray(task.initial_counts, jnp.int32), (runs, m))
+    goals = jnp.broadcast_to(jnp.asarray(goal), (runs, m))
+    sizes = jnp.full((runs,), task.n_agents, jnp.int32)
+    state = EnvState(counts, leaders, goals, sizes, jnp.zeros((runs,), jnp.int32))
+    done = np.array(jax.vmap(chain.terminal)(counts, goals, sizes))
+    iterations = np.zeros(runs, dtype=np.int64)
+    runner = _chunk_runner(network, chain, chunk)
+    active = np.flatnonzero(~done)
+    widths = [runs] + [4 ** k for k in range(3, 16) if 4 ** k < runs]  # the batch shapes compiled, a few at most
+    while active.size and iterations[active].max() < max_iterations:
+        width = min(w for w in widths if w >= active.size)
+        rows = np.concatenate([active, np.full(width - active.size, active[0])])  # padding: copies, dropped below
+        pick = jax.tree.map(lambda a: a[rows], state)
+        out_state, out_done, out_iter = runner(keys[rows], pick, jnp.asarray(done[rows]),
+                                               jnp.asarray(iterations[rows], jnp.int32))
+        n = active.size
+        state = jax.tree.map(lambda a, b: a.at[active].set(b[:n]), state, out_state)
+        done[active] = np.asarray(out_done)[:n]
+        iterations[active] = np.asarray(out_iter)[:n]
+        active = active[~done[active] & (iterations[active] < max_iterations)]
+        if progress is not None:
+            progress(runs - active.size)
+    terminated = done & (iterations <= max_iterations)  # a chunk may run past the cap: those runs did not end
+    return np.minimum(iterations, max_iterations), terminated

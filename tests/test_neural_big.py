@@ -1,0 +1,143 @@
+"""The neural leader on big grids: the JAX chain's TV rule against the count core's, the batched network runs."""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from robotherd.chain.compositions import all_compositions
+from robotherd.chain.graph import grid
+from robotherd.chain.task import HerdingTask, terminal_rows
+from robotherd.judge.montecarlo import evaluate
+from robotherd.learning.neural.env_jax import EnvSpec, EnvState, JaxChain
+from robotherd.learning.neural.files import load_network
+from robotherd.learning.neural.network import GraphArrays, apply, observe
+from robotherd.learning.neural.rollouts import network_rollouts
+from robotherd.learning.policy import load_policy
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compilation_cache(request):
+    jax.config.update("jax_compilation_cache_dir", str(request.config.cache.mkdir("jax")))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+def _count_core(counts, n, goal, levels, tv):
+    """The count core's terminal test (robotherd.chain.task.counts_terminal) of every row, the target goal/levels."""
+    m = counts.shape[1]
+    target = np.broadcast_to(goal / levels, (counts.shape[0], m))
+    return terminal_rows(counts.astype(np.int64), n, target, False, np.zeros((counts.shape[0], m), np.int64),
+                         0.0025, tv)
+
+
+@pytest.mark.parametrize("rows, cols, n, levels, tv", [(3, 3, 10, 10, 0.1), (2, 3, 20, 10, 0.1),
+                                                       (2, 3, 20, 10, 0.25), (3, 3, 10, 7, 0.3)])
+def test_tv_terminal_set_is_the_count_cores(rows, cols, n, levels, tv):
+    """Every composition of N, against three goals: the JAX chain's TV <= tv set is the count core's, states at
+    exactly TV = tv among them (N not a multiple of G in the last case)."""
+    m = rows * cols
+    chain = JaxChain(EnvSpec(grid(rows, cols), 0.1, (n,), False, 0.0025, levels, 100, tv))
+    counts = all_compositions(n, m)
+    terminal = jax.jit(jax.vmap(chain.terminal, in_axes=(0, None, None)))
+    rng = np.random.default_rng(0)
+    on_the_boundary = 0
+    for goal in (np.eye(m, dtype=np.int64)[0] * levels, rng.multinomial(levels, np.full(m, 1 / m)),
+                 rng.multinomial(levels, np.full(m, 1 / m))):
+        got = np.asarray(terminal(jnp.asarray(counts, jnp.int32), jnp.asarray(goal, jnp.int32), jnp.int32(n)))
+        want = _count_core(counts, n, goal, levels, tv)
+        np.testing.assert_array_equal(got, want)
+        assert want.any()
+        on_the_boundary += int((np.abs(counts * levels - goal * n).sum(axis=1) == round(2 * n * levels * tv)).sum())
+    assert on_the_boundary > 0 or (2 * n * levels * tv) % 1
+
+
+def test_tv_terminal_set_at_a_thousand_robots():
+    """8x8 with N = 1000 against a goal of G = 1000 (gaps up to 2e6 in int32): states with 0..150 robots moved from
+    the goal into the last cell (TV = moved / N), the boundary TV = 0.1 included, agree with the count core."""
+    rng = np.random.default_rng(1)
+    m, n = 64, 1000
+    goal = rng.multinomial(n, np.full(m, 1 / m))
+    rows = []
+    for moved in list(range(0, 151, 10)) + [99, 100, 101]:
+        c = goal.copy()
+        for k in range(moved):
+            c[np.flatnonzero(c[:-1] > 0)[k % 8]] -= 1
+        c[-1] += moved
+        rows.append(c)
+    counts = np.array(rows)
+    chain = JaxChain(EnvSpec(grid(8, 8), 0.1, (n,), False, 0.0025, n, 100, 0.1))
+    got = np.asarray(jax.vmap(chain.terminal, in_axes=(0, None, None))(jnp.asarray(counts, jnp.int32),
+                                                                       jnp.asarray(goal, jnp.int32), jnp.int32(n)))
+    want = _count_core(counts, n, goal, n, 0.1)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(want, np.array(list(range(0, 151, 10)) + [99, 100, 101]) <= 100)
+
+
+def test_tv_chain_step_for_step():
+    """Random actions on 3x3, N = 20, TV <= 0.2 from a start at TV 0.3: after every step the chain's flag is HerdingTask.is_terminal of the
+    counts it stepped to, and a move changes no count."""
+    g = grid(3, 3)
+    goal = np.array([4, 2, 2, 2, 2, 2, 2, 2, 2])
+    task = HerdingTask(g, 0.1, 20, (1.0,) + (0.0,) * 8, tuple(goal / 20), 20, 0.0025, False, 0.2)
+    chain = JaxChain(EnvSpec(g, 0.1, (20,), False, 0.0025, 20, 10_000, 0.2))
+    advance = jax.jit(chain.advance)
+    rng = np.random.default_rng(2)
+    state = EnvState(jnp.asarray([10, 2, 2, 2, 2, 2, 0, 0, 0], jnp.int32), jnp.int32(0), jnp.asarray(goal, jnp.int32),
+                     jnp.int32(20), jnp.int32(0))
+    ended = 0
+    for t in range(600):
+        action = int(rng.choice(np.flatnonzero(g.valid[int(state.leader)])))
+        stepped, terminated = advance(jax.random.key(t), state, action)
+        counts = np.asarray(stepped.counts)
+        assert bool(terminated) == task.is_terminal(counts)
+        if action != g.stay:
+            np.testing.assert_array_equal(counts, np.asarray(state.counts))
+        ended += bool(terminated)
+        state = stepped
+    assert 0 < ended < 600
+
+
+def test_network_rollouts_agree_with_the_tabulated_network():
+    """The shipped 2x2 N=10 network, one exact pair: the JAX runs (network_rollouts) and the count core's Monte Carlo
+    of its tabulated greedy leader (robotherd.judge.montecarlo) have the same mean within 4 standard errors; the
+    same seed gives the same runs, and a run's path does not depend on the runs batched with it."""
+    policy = load_policy("neural-2x2-n10")
+    table = policy.for_target((0.0, 0.3, 0.6, 0.1))
+    task = table.task
+    iterations, terminated = network_rollouts(policy.network.with_task(task), task, 1000, 1000, seed=5)
+    assert terminated.all()
+    table = evaluate(table, runs=1000, seed=5)
+    se = np.hypot(iterations.std(), table.std) / np.sqrt(1000)
+    assert abs(iterations.mean() - table.mean) < 4 * se, (iterations.mean(), table.mean)
+    again, _ = network_rollouts(policy.network.with_task(task), task, 40, 1000, seed=5, chunk=7)
+    np.testing.assert_array_equal(again, iterations[:40])
+
+
+def test_a_network_runs_on_a_grid_it_was_not_trained_on():
+    """The shipped network trained on grids up to 4x4 (neural-mixed-tv) on 5x5 with 50 robots (a grid and N it never
+    saw), TV <= 0.1, towards 2 robots a cell from 10 in the centre and none in its four neighbours (TV 0.16): the
+    batched runs end (the leader walks to the centre and Stays), the JAX greedy action is Network.act's at random
+    states of the grid, and the same seed gives the same runs."""
+    network = load_network(ROOT / "robotherd" / "policies" / "neural-mixed-tv.npz")
+    g = grid(5, 5)
+    start = np.full(25, 2)
+    start[[7, 11, 13, 17]], start[12] = 0, 10
+    task = HerdingTask(g, 0.1, 50, tuple(start / 50), (0.04,) * 25, 25, 0.0025, False, 0.1)
+    net = network.with_task(task)
+    iterations, terminated = network_rollouts(net, task, 32, 2000, seed=1)
+    assert terminated.mean() > 0.9 and iterations.min() > 0
+    np.testing.assert_array_equal(network_rollouts(net, task, 32, 2000, seed=1)[0], iterations)
+    rng = np.random.default_rng(3)
+    counts = rng.multinomial(50, np.full(25, 0.04), size=64)
+    leaders = rng.integers(25, size=64)
+    targets = rng.multinomial(50, np.full(25, 0.04), size=64)
+    jax_logits, _ = apply({k: jnp.asarray(v) for k, v in net.params.items()},
+                          *observe(jnp.asarray(counts), jnp.asarray(leaders), jnp.asarray(targets / 50.0),
+                                   jnp.full(64, 50), False, 0.0025, GraphArrays.of(g).to(jnp), jnp, 0.1),
+                          jnp.asarray(leaders), net.config, GraphArrays.of(g).to(jnp), jnp)
+    numpy_actions = [net.act(c, int(l), target=t)[0] for c, l, t in zip(counts, leaders, targets)]
+    np.testing.assert_array_equal(np.argmax(np.asarray(jax_logits), axis=1), numpy_actions)
