@@ -3,6 +3,7 @@
 * :mod:`.env_jax`: the count chain stepped in JAX, batched, for training;
 * :mod:`.network`: the message-passing policy and value network;
 * :mod:`.ppo`: the learner (PPO with action masks, the whole update loop compiled);
+* :mod:`.rollouts`: the network's Monte Carlo test runs, batched in JAX (grids whose tables do not fit);
 * :mod:`.files`: network files (arrays plus metadata JSON, read with ``allow_pickle=False``) and the network as a
   leader (:class:`robotherd.learning.neural.files.Network`).
 

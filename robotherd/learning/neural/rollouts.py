@@ -8,6 +8,11 @@ or ``MSE < mu``: :meth:`robotherd.learning.neural.env_jax.JaxChain.terminal`, th
 :class:`robotherd.learning.neural.env_jax.JaxChain` (its :meth:`~JaxChain.advance`: the count core's moves and
 repulsion, no reset), the target ``T = g / G`` with ``G`` the smallest of N and D at which it is whole.
 
+A trapped run is stopped early, exactly: the greedy action depends on the counts, the leader's vertex and the
+target only, and a move changes no count, so once the leader has made M moves in a row it has been at some vertex
+twice with the same counts and repeats that cycle of moves forever; such a run counts ``max_iterations`` and did
+not end, as the protocol would record it.
+
 Draws: run ``i`` takes the key ``fold_in(key(seed), i)``, its leader start from ``fold_in(k_i, 0)`` and the
 repulsion of iteration ``t`` (1, 2, ...) from ``fold_in(k_i, t)``, so a run's path depends on the seed and its
 index only, not on which runs share a batch: :func:`network_rollouts` steps ``chunk`` iterations of all unfinished
@@ -45,15 +50,17 @@ def target_levels(task: HerdingTask) -> tuple[int, np.ndarray]:
 
 
 def _chunk_runner(network: Network, chain: JaxChain, chunk: int):
-    """A jitted ``(keys, state, done, iterations) -> (state, done, iterations)`` of ``chunk`` greedy iterations."""
+    """A jitted ``(keys, state, done, ended, idle, iterations) -> (state, done, ended, idle, iterations)`` of
+    ``chunk`` greedy iterations (``ended``: terminal; ``idle``: moves since the last Stay; ``done``: either ended
+    or trapped, module docstring)."""
     params = {name: jnp.asarray(value) for name, value in network.params.items()}
     spec, graph = chain.spec, chain.graph
-    target = chain.target
+    m = chain.n_vertices
 
     def one(carry, _):
-        keys, state, done, iterations = carry
-        x, mask = observe(state.counts, state.leader, target(state), state.n_agents, spec.exact, spec.mu, graph,
-                          jnp, spec.tv)
+        keys, state, done, ended, idle, iterations = carry
+        x, mask = observe(state.counts, state.leader, chain.target(state), state.n_agents, spec.exact, spec.mu,
+                          graph, jnp, spec.tv)
         logits, _ = apply(params, x, mask, state.leader, network.config, graph, jnp)
         action = jnp.argmax(logits, axis=1)
         step_keys = jax.vmap(jax.random.fold_in)(keys, state.t + 1)
@@ -61,11 +68,13 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int):
         state = jax.tree.map(lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (new.ndim - 1)), old, new),
                              stepped, state)
         iterations = iterations + (~done).astype(jnp.int32)
-        return (keys, state, done | terminated, iterations), None
+        idle = jnp.where(done, idle, jnp.where(action == graph.stay, 0, idle + 1))
+        ended = ended | (~done & terminated)
+        return (keys, state, done | ended | (idle >= m), ended, idle, iterations), None
 
-    def run(keys, state, done, iterations):
-        (_, state, done, iterations), _ = jax.lax.scan(one, (keys, state, done, iterations), None, length=chunk)
-        return state, done, iterations
+    def run(keys, state, done, ended, idle, iterations):
+        carry = (keys, state, done, ended, idle, iterations)
+        return jax.lax.scan(one, carry, None, length=chunk)[0][1:]
 
     return jax.jit(run)
 
@@ -95,23 +104,24 @@ def network_rollouts(network: Network, task: HerdingTask, runs: int, max_iterati
     goals = jnp.broadcast_to(jnp.asarray(goal), (runs, m))
     sizes = jnp.full((runs,), task.n_agents, jnp.int32)
     state = EnvState(counts, leaders, goals, sizes, jnp.zeros((runs,), jnp.int32))
-    done = np.array(jax.vmap(chain.terminal)(counts, goals, sizes))
-    iterations = np.zeros(runs, dtype=np.int64)
+    ended = np.array(jax.vmap(chain.terminal)(counts, goals, sizes))
+    done, idle = ended.copy(), np.zeros(runs, dtype=np.int32)
+    iterations = np.zeros(runs, dtype=np.int32)
     runner = _chunk_runner(network, chain, chunk)
     active = np.flatnonzero(~done)
     widths = [runs] + [4 ** k for k in range(3, 16) if 4 ** k < runs]  # the batch shapes compiled, a few at most
     while active.size and iterations[active].max() < max_iterations:
         width = min(w for w in widths if w >= active.size)
         rows = np.concatenate([active, np.full(width - active.size, active[0])])  # padding: copies, dropped below
-        pick = jax.tree.map(lambda a: a[rows], state)
-        out_state, out_done, out_iter = runner(keys[rows], pick, jnp.asarray(done[rows]),
-                                               jnp.asarray(iterations[rows], jnp.int32))
+        out = runner(keys[rows], jax.tree.map(lambda a: a[rows], state), *(jnp.asarray(a[rows]) for a in
+                                                                            (done, ended, idle, iterations)))
         n = active.size
-        state = jax.tree.map(lambda a, b: a.at[active].set(b[:n]), state, out_state)
-        done[active] = np.asarray(out_done)[:n]
-        iterations[active] = np.asarray(out_iter)[:n]
+        state = jax.tree.map(lambda a, b: a.at[active].set(b[:n]), state, out[0])
+        for kept, new in zip((done, ended, idle, iterations), out[1:]):
+            kept[active] = np.asarray(new)[:n]
         active = active[~done[active] & (iterations[active] < max_iterations)]
         if progress is not None:
             progress(runs - active.size)
-    terminated = done & (iterations <= max_iterations)  # a chunk may run past the cap: those runs did not end
-    return np.minimum(iterations, max_iterations), terminated
+    terminated = ended & (iterations <= max_iterations)  # a chunk may run past the cap: those runs did not end
+    iterations[done & ~ended] = max_iterations  # trapped: it would never end
+    return np.minimum(iterations, max_iterations).astype(np.int64), terminated
