@@ -65,6 +65,18 @@ def test_right_hand_rule_turns_clockwise_only_when_blocked_on_the_way():
     np.testing.assert_allclose(turned[3], u[3])  # neighbours behind it only: unchanged
 
 
+def test_a_parked_blocker_is_passed_on_the_side_away_from_it():
+    """Northbound, with a parked robot ahead on its right the robot turns left (counter-clockwise), on its left it
+    turns right; a robot on its way on its right does not change the rule (it turns right, as that one will)."""
+    u = np.array([[0.0, 0.1], [0.0, 0.0]])
+    parked = np.array([1.0, 0.0])
+    right = right_hand_rule(u, np.array([[0.0, 0.0], [0.05, 0.25]]), parked)
+    left = right_hand_rule(u, np.array([[0.0, 0.0], [-0.05, 0.25]]), parked)
+    assert right[0, 0] < 0 < left[0, 0]
+    moving = right_hand_rule(u, np.array([[0.0, 0.0], [0.05, 0.25]]), np.array([1.0, 1.0]))
+    assert moving[0, 0] > 0
+
+
 def test_right_hand_rule_is_off_near_the_goal():
     """Close to its goal a robot is not turned (a turned field makes a unicycle orbit its goal)."""
     u = np.array([[0.1, 0.0], [-0.1, 0.0]])

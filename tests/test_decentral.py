@@ -235,3 +235,18 @@ def test_a_dense_swap_of_100_robots_has_no_collision():
     assert report.arrived.all(), report.time
     assert report.collisions == report.boundary_violations == report.qp_failures == 0
     assert CONFIG.safety_radius - 2 * CONFIG.projection_distance < report.min_distance < 0.29  # they met
+
+
+def test_a_crossing_beside_a_parked_robot_does_not_stall():
+    """Four robots from a 100-robot run (sarsa-robotherd-n100-d10, seed 7, iteration 5, in its 9.5 x 5.9375 m
+    arena): robot 1 drives north and robot 2 west across its path, on its right, with robot 0 parked ahead of both.
+    When every blocked robot turned to its right, 1 turned into 2 and 2 into the parked robot, and the two stood
+    for the whole drive timeout (the decentral certificate gives away half of each pair's slack, so nobody
+    yields); turning away from the blocker, 1 passes west of the others."""
+    initial = np.array([[0.534, -0.531, 2.643], [0.406, -1.051, 1.595], [0.955, -0.624, -2.931],
+                        [1.102, -1.475, -2.939]])
+    goals = np.array([[0.528, -0.528], [0.371, 0.371], [-0.359, -0.922], [1.056, -1.484]])
+    testbed = physics.Testbed(4, initial=initial, grid=ArenaGrid(2, 2, 9.5, 5.9375), barrier=CONFIG)
+    report = testbed.drive_to(goals, timeout=30.0)
+    assert report.arrived.all(), np.flatnonzero(~report.arrived)
+    assert report.collisions == report.boundary_violations == report.qp_failures == 0

@@ -38,14 +38,20 @@ still on its way (its centre more than ``2 e`` from its goal, ``e`` the settle r
 
 with ``s_i`` the distance from ``p_i`` to the nearest projected point ``p_j`` ahead of it, ``r`` the barrier's
 safety radius and ``rho`` the distance where the turn starts. Two robots that are both on their way both turn to
-their right, so they circle each other the same way and pass. The one exception is a *parked* blocker (``w_j = 0``,
-within ``e`` of its goal, so it does not turn) with the boundary close on ``i``'s right: when the room from ``p_j``
-to the barrier's boundary along ``i``'s right-hand normal is below ``wall_clearance`` (default ``2 r``: ``i``'s point
-would not fit between them), ``i`` turns counter-clockwise (``-phi_i`` becomes ``+phi_i``) and passes the parked
-robot on the open side. The room is measured at the parked robot, which stands still, not at ``i``: measured at a
-moving robot the side would flip back and forth as its own turn carried it across the threshold (two robots
-head-on 0.30 m from the bottom wall once stalled that way for whole drive timeouts), and a robot on its way that
-flipped would meet one that did not on the same side.
+their right, so they circle each other the same way and pass (and streams going opposite ways keep to their
+right as traffic does). The exception is a *parked* blocker (``w_j = 0``, within ``e`` of its goal, so it does not
+turn): ``i`` passes it on the side away from it, turning clockwise when ``p_j`` is on its left or dead ahead
+(``u_i x (p_j - p_i) >= 0``, ``u x o = u_x o_y - u_y o_x``) and counter-clockwise (``-phi_i`` becomes ``+phi_i``)
+when it is on its right. Turning to the right past a parked robot on the right steers into it, and two robots
+beside one once stalled each other for whole drive timeouts (a northbound robot with a westbound one on its right
+and a parked robot ahead of both, in a 100-robot fleet). Turning away only widens the parked robot's offset on its
+side, so the side does not flip back and forth. The side is then checked against the boundary: when the room from
+``p_j`` to the barrier's boundary along ``i``'s normal on that side is below ``wall_clearance`` (default ``2 r``:
+``i``'s point would not fit between them), ``i`` turns the other way and passes on the open side. The room is
+measured at the parked robot, which stands still, not at ``i``: measured at a moving robot the side would flip back
+and forth as its own turn carried it across the threshold (two robots head-on 0.30 m from the bottom wall once
+stalled that way for whole drive timeouts), and a robot on its way that flipped would meet one that did not on the
+same side.
 
 The rule is deterministic, identical for all robots, and vanishes when nobody is ahead or within ``e`` of the
 goal. The last factor matters: a turned field around a goal with a neighbour parked nearby makes a unicycle, whose
@@ -187,14 +193,15 @@ def right_hand_rule(u: np.ndarray, points: np.ndarray, goal_distance: np.ndarray
                     max_angle: float = np.deg2rad(40.0), onset: float = 0.45, safety_radius: float = 0.17,
                     settle_radius: float = 0.05, bounds: tuple[float, float, float, float] | None = None,
                     wall_clearance: float | None = None) -> np.ndarray:
-    """Turn each blocked robot's nominal velocity clockwise by ``phi_i`` (see the module docstring).
+    """Turn each blocked robot's nominal velocity by ``phi_i``: clockwise, or away from a parked blocker (see the
+    module docstring).
 
     u: (n, 2) nominal velocities, m/s. points: (n, 2) projected points, m. goal_distance: (n,) distance from each
     centre to its goal, m. max_angle: phi_max, rad (< pi/2). onset: rho, m, the distance of the nearest point
     ahead where the turn starts; full turn at ``safety_radius`` r, m. settle_radius: e, m: no turn within e of the
     goal, the full turn beyond 2 e. bounds: ``(x_lo, x_hi, y_lo, y_hi)`` the points must stay in, m; a robot whose
     nearest point ahead is a parked robot (within e of its goal) with less than ``wall_clearance`` m (default
-    ``2 r``) from that point to the bounds along the robot's right-hand normal turns counter-clockwise instead.
+    ``2 r``) from that point to the bounds along the normal of the side it would turn to turns the other way.
     Returns the turned velocities (n, 2), m/s; their lengths are unchanged.
     """
     u = np.ascontiguousarray(u, dtype=float)
@@ -219,23 +226,23 @@ def right_hand_kernel(u, points, goal_distance, max_angle, onset, safety_radius,
     n = points.shape[0]
     for i in range(n):
         turned[i, 0], turned[i, 1] = u[i, 0], u[i, 1]
-        nearest, blocker = np.inf, -1
+        nearest, blocker, lateral = np.inf, -1, 0.0
         for j in range(n):
             ox, oy = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1]
             if ox * u[i, 0] + oy * u[i, 1] > 0:
                 gap = np.sqrt(ox * ox + oy * oy)
                 if gap < nearest:
-                    nearest, blocker = gap, j
+                    nearest, blocker, lateral = gap, j, u[i, 0] * oy - u[i, 1] * ox
         if blocker < 0:
             continue
         phi = (max_angle * min(max((onset - nearest) / (onset - safety_radius), 0.0), 1.0)
                * _on_the_way(goal_distance[i], settle_radius))
         if phi == 0.0:
             continue
-        if _on_the_way(goal_distance[blocker], settle_radius) == 0.0:
-            room = _wall_distance(points[blocker, 0], points[blocker, 1], u[i, 1], -u[i, 0], bounds)
-            if room < clearance:
-                phi = -phi
+        if _on_the_way(goal_distance[blocker], settle_radius) == 0.0:  # parked: pass it on its open side
+            side = 1.0 if lateral >= 0.0 else -1.0  # +1: the blocker is on the left (or dead ahead), turn right
+            room = _wall_distance(points[blocker, 0], points[blocker, 1], side * u[i, 1], -side * u[i, 0], bounds)
+            phi *= side if room >= clearance else -side
         c, s = np.cos(phi), np.sin(phi)
         turned[i, 0], turned[i, 1] = c * u[i, 0] + s * u[i, 1], -s * u[i, 0] + c * u[i, 1]
 

@@ -147,7 +147,7 @@ class DriveConfig:
     speed_tolerance: float = 0.01
     """m/s: ... and its centre moves slower than this."""
     bias_angle: float = np.deg2rad(40.0)
-    """rad: largest clockwise turn of the right-hand rule."""
+    """rad: largest turn of the right-hand rule."""
     bias_onset: float = 0.45
     """m: distance of the nearest robot ahead where the right-hand rule starts to turn."""
     settle_radius: float = 0.05
