@@ -11,6 +11,7 @@ from robotherd.testbed.control import (
     projected_points,
     projection_matrices,
     right_hand_rule,
+    stall_senses,
     saturate_wheels,
     si_to_unicycle,
     unicycle_to_wheels,
@@ -75,6 +76,17 @@ def test_a_parked_blocker_is_passed_on_the_side_away_from_it():
     assert right[0, 0] < 0 < left[0, 0]
     moving = right_hand_rule(u, np.array([[0.0, 0.0], [0.05, 0.25]]), np.array([1.0, 1.0]))
     assert moving[0, 0] > 0
+
+
+def test_the_stall_breaker_reverses_the_lowest_numbered_of_each_stalled_group():
+    """Robots 1, 2 and 4 stalled within reach of each other (4 already reversed), robot 0 stalled alone far away,
+    robot 3 moved, robot 5 still but at its goal: 0 and 1 reverse, 2 and 4 keep their sense, 3 and 5 go back to +1."""
+    anchor = np.array([[-3.0, 0.0], [0.0, 0.0], [0.2, 0.0], [0.4, 0.0], [0.0, 0.3], [0.5, 0.5]])
+    centres = anchor + np.array([[0, 0], [0.01, 0], [0, 0.01], [0.1, 0], [0, 0], [0, 0]])
+    goals = centres + np.array([[1.0, 0], [1.0, 0], [-1.0, 0], [1.0, 0], [0, -1.0], [0.05, 0]])
+    sense = np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0])
+    new = stall_senses(centres, anchor, goals, sense, stall_distance=0.02, on_the_way=0.1, reach=0.9)
+    np.testing.assert_array_equal(new, [-1, -1, 1, 1, -1, 1])
 
 
 def test_right_hand_rule_is_off_near_the_goal():

@@ -53,6 +53,15 @@ and forth as its own turn carried it across the threshold (two robots head-on 0.
 stalled that way for whole drive timeouts), and a robot on its way that flipped would meet one that did not on the
 same side.
 
+Stalls the rule does not prevent: two robots crossing (not head-on) beside a parked one can both turn to their
+right into each other and the parked robot and stand there, each certificate holding its half of the pair (a
+robot driving east and one driving south-west across it, in a 100-robot fleet, stood for whole drive timeouts).
+``stall_senses`` is the stall breaker: every ``stall_time`` seconds of a drive (``DriveConfig``), a robot on its
+way whose centre moved less than ``stall_distance`` is stalled, and the lowest-numbered stalled robot of each group
+within ``2 rho`` of each other reverses the sense of its turn (``-phi_i``) for the next period, going round the
+other side; a robot that moves returns to the plain rule. The numbering breaks the symmetry that the rule alone
+cannot, and a flow of robots that moves is never touched.
+
 The rule is deterministic, identical for all robots, and vanishes when nobody is ahead or within ``e`` of the
 goal. The last factor matters: a turned field around a goal with a neighbour parked nearby makes a unicycle, whose
 point ``p = c + d e(theta)`` leads its centre, circle its goal for ever at about 1.5 cm and 0.011 m/s (never
@@ -82,6 +91,7 @@ __all__ = [
     "wheels_to_unicycle",
     "saturate_wheels",
     "right_hand_rule",
+    "stall_senses",
     "controller_kernel",
     "right_hand_kernel",
     "saturate_kernel",
@@ -192,7 +202,7 @@ def saturate_kernel(wheels, limit, saturated):
 def right_hand_rule(u: np.ndarray, points: np.ndarray, goal_distance: np.ndarray,
                     max_angle: float = np.deg2rad(40.0), onset: float = 0.45, safety_radius: float = 0.17,
                     settle_radius: float = 0.05, bounds: tuple[float, float, float, float] | None = None,
-                    wall_clearance: float | None = None) -> np.ndarray:
+                    wall_clearance: float | None = None, reverse: np.ndarray | None = None) -> np.ndarray:
     """Turn each blocked robot's nominal velocity by ``phi_i``: clockwise, or away from a parked blocker (see the
     module docstring).
 
@@ -202,16 +212,40 @@ def right_hand_rule(u: np.ndarray, points: np.ndarray, goal_distance: np.ndarray
     goal, the full turn beyond 2 e. bounds: ``(x_lo, x_hi, y_lo, y_hi)`` the points must stay in, m; a robot whose
     nearest point ahead is a parked robot (within e of its goal) with less than ``wall_clearance`` m (default
     ``2 r``) from that point to the bounds along the normal of the side it would turn to turns the other way.
+    reverse: (n,) bool, the robots whose turn the stall breaker reverses (default none).
     Returns the turned velocities (n, 2), m/s; their lengths are unchanged.
     """
     u = np.ascontiguousarray(u, dtype=float)
     turned = u.copy()
     clearance = 2 * safety_radius if wall_clearance is None else wall_clearance
     box = np.array(bounds if bounds is not None else (-np.inf, np.inf, -np.inf, np.inf), dtype=float)
+    sense = np.ones(len(u)) if reverse is None else np.where(reverse, -1.0, 1.0)
     right_hand_kernel(u, np.ascontiguousarray(points, dtype=float),
                       np.ascontiguousarray(goal_distance, dtype=float), max_angle, onset, safety_radius,
-                      settle_radius, box, clearance, turned)
+                      settle_radius, box, clearance, sense, turned)
     return turned
+
+
+def stall_senses(centres: np.ndarray, anchor: np.ndarray, goals: np.ndarray, sense: np.ndarray,
+                 stall_distance: float, on_the_way: float, reach: float) -> np.ndarray:
+    """The stall breaker: each robot's turn sense (+1: the right-hand rule, -1: reversed) for the next period.
+
+    centres, anchor, goals: (n, 2) the robots' centres now and a period ago, and their goals, m. sense: (n,) the
+    senses of the period that ends. A robot is *stalled* when its centre moved less than ``stall_distance`` m in
+    the period while farther than ``on_the_way`` m from its goal. Of the stalled robots within ``reach`` m of
+    each other, the lowest-numbered one (the one with no stalled robot of a lower number within ``reach``)
+    reverses its sense, so it goes round the other side and the symmetry that held them is broken; the other
+    stalled robots keep theirs, and every robot that moved returns to +1. Deterministic: the same poses, the same
+    senses.
+    """
+    stalled = np.flatnonzero((np.linalg.norm(centres - anchor, axis=1) < stall_distance)
+                             & (np.linalg.norm(goals - centres, axis=1) > on_the_way))
+    senses = np.ones(len(centres))
+    if stalled.size:
+        gaps = np.linalg.norm(centres[stalled, None, :] - centres[None, stalled, :], axis=2)
+        lower_nearby = ((gaps < reach) & (stalled[None, :] < stalled[:, None])).any(axis=1)
+        senses[stalled] = np.where(lower_nearby, sense[stalled], -sense[stalled])
+    return senses
 
 
 @numba.njit(cache=True)
@@ -221,8 +255,9 @@ def _on_the_way(goal_distance, settle_radius):
 
 @numba.njit(cache=True)
 def right_hand_kernel(u, points, goal_distance, max_angle, onset, safety_radius, settle_radius, bounds, clearance,
-                      turned):
-    """:func:`right_hand_rule` into ``turned`` (n, 2), compiled; ``bounds`` infinite: no wall flip."""
+                      sense, turned):
+    """:func:`right_hand_rule` into ``turned`` (n, 2), compiled; ``bounds`` infinite: no wall flip; ``sense`` (n,)
+    +1, or -1 where the stall breaker reverses the turn."""
     n = points.shape[0]
     for i in range(n):
         turned[i, 0], turned[i, 1] = u[i, 0], u[i, 1]
@@ -243,6 +278,7 @@ def right_hand_kernel(u, points, goal_distance, max_angle, onset, safety_radius,
             side = 1.0 if lateral >= 0.0 else -1.0  # +1: the blocker is on the left (or dead ahead), turn right
             room = _wall_distance(points[blocker, 0], points[blocker, 1], side * u[i, 1], -side * u[i, 0], bounds)
             phi *= side if room >= clearance else -side
+        phi *= sense[i]
         c, s = np.cos(phi), np.sin(phi)
         turned[i, 0], turned[i, 1] = c * u[i, 0] + s * u[i, 1], -s * u[i, 0] + c * u[i, 1]
 

@@ -11,7 +11,8 @@ the simulation (the free joint of each chassis), commands are held for one perio
 ``drive_to(goals, timeout)`` closes the loop every period::
 
     u = position_controller(c, g)          single-integrator velocity of the projected point, m/s
-    u = right_hand_rule(u, p, |g - c|)     deadlock breaker: a blocked robot passes on the right (robotherd.testbed.control)
+    u = right_hand_rule(u, p, |g - c|)     deadlock breaker: a blocked robot passes on the right (robotherd.testbed.control),
+                                           the turn reversed for robots the stall breaker picks every stall_time s
     w = certificate.filter(pose, u)        safe wheel speeds within +-12.5 rad/s: BarrierConfig.safety picks the
                                            central QP (robotherd.testbed.barriers) or one per robot
                                            (robotherd.testbed.decentral)
@@ -54,6 +55,7 @@ from robotherd.testbed.control import (
     controller_kernel,
     right_hand_kernel,
     saturate_kernel,
+    stall_senses,
 )
 from robotherd.testbed.decentral import DecentralCertificate
 from robotherd.testbed.render import LEADER_COLORS
@@ -152,6 +154,10 @@ class DriveConfig:
     """m: distance of the nearest robot ahead where the right-hand rule starts to turn."""
     settle_radius: float = 0.05
     """m: the right-hand rule is off within this distance of the goal and full beyond twice it."""
+    stall_time: float = 2.0
+    """s: the stall breaker's period: a robot on its way whose centre moved less than ``stall_distance`` over it ..."""
+    stall_distance: float = 0.02
+    """m: ... is stalled (its nominal speed is 0.15-0.18 m/s on its way, 0.3 m or more in a period)."""
 
 
 @dataclass
@@ -348,12 +354,15 @@ class Testbed:
 
     # -- closed loop ------------------------------------------------------------------------------------------
 
-    def command(self, goals: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Wheel speeds (n, 2) rad/s toward ``goals`` (n, 2) from ``poses`` (n, 3), and the saturated mask (n,)."""
+    def command(self, goals: np.ndarray, poses: np.ndarray, sense: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Wheel speeds (n, 2) rad/s toward ``goals`` (n, 2) from ``poses`` (n, 3), and the saturated mask (n,);
+        ``sense`` (n,): +1, or -1 for a robot whose right-hand turn the stall breaker reverses (default all +1)."""
         c, b = self.drive_config, self.barrier.config
         u = np.empty((self.n_robots, 2))
+        sense = np.ones(self.n_robots) if sense is None else sense
         _nominal(poses, np.ascontiguousarray(goals, dtype=float), c.gain, c.speed_limit, b.projection_distance,
-                 c.bias_angle, c.bias_onset, b.safety_radius, c.settle_radius, self._bounds, u)
+                 c.bias_angle, c.bias_onset, b.safety_radius, c.settle_radius, self._bounds, sense, u)
         wheels = self.barrier.filter(poses, u)
         saturated = np.empty(self.n_robots, dtype=np.bool_)
         saturate_kernel(wheels, b.wheel_limit, saturated)
@@ -374,6 +383,7 @@ class Testbed:
         arena = np.array(self.arena, dtype=float)
         min_distance, collisions, violations, saturations, steps = np.inf, 0, 0, 0, 0
         poses, arrived = self._poses, np.empty(self.n_robots, dtype=np.bool_)
+        sense, anchor, since = np.ones(self.n_robots), None, start
         while True:
             closest, collided, outside, all_arrived = _observe(
                 self._data.qpos, self._data.qvel, self._qpos, self._qvel, goals, arena, c.position_tolerance,
@@ -381,7 +391,12 @@ class Testbed:
             min_distance, collisions, violations = min(min_distance, closest), collisions + collided, violations + outside
             if all_arrived or self.time - start >= timeout - 1e-9:
                 break
-            wheels, saturated = self.command(goals, poses)
+            if anchor is None or self.time - since >= c.stall_time - 1e-9:
+                if anchor is not None:
+                    sense = stall_senses(poses[:, :2], anchor, goals, sense, c.stall_distance, 2 * c.settle_radius,
+                                         2 * c.bias_onset)
+                anchor, since = poses[:, :2].copy(), self.time
+            wheels, saturated = self.command(goals, poses, sense)
             saturations += int(saturated.sum())
             self._data.ctrl[self._actuators] = wheels
             self.step()
@@ -443,8 +458,10 @@ def _observe(qpos, qvel, qpos_addresses, qvel_addresses, goals, arena, position_
 
 
 @numba.njit(cache=True)
-def _nominal(poses, goals, gain, speed_limit, d, bias_angle, bias_onset, safety_radius, settle_radius, bounds, u):
-    """The nominal velocities (n, 2), m/s, into ``u``: the position controller, then the right-hand rule."""
+def _nominal(poses, goals, gain, speed_limit, d, bias_angle, bias_onset, safety_radius, settle_radius, bounds, sense,
+             u):
+    """The nominal velocities (n, 2), m/s, into ``u``: the position controller, then the right-hand rule (its turn
+    times ``sense`` (n,), +1 or -1: reversed by the stall breaker)."""
     n = poses.shape[0]
     points = np.empty((n, 2))
     goal_distance = np.empty(n)
@@ -455,4 +472,4 @@ def _nominal(poses, goals, gain, speed_limit, d, bias_angle, bias_onset, safety_
     direct = np.empty((n, 2))
     controller_kernel(poses[:, :2], goals, gain, speed_limit, direct)
     right_hand_kernel(direct, points, goal_distance, bias_angle, bias_onset, safety_radius, settle_radius, bounds,
-                      2 * safety_radius, u)
+                      2 * safety_radius, sense, u)
