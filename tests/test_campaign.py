@@ -168,3 +168,16 @@ def test_read_runs_drops_only_a_torn_last_line(tmp_path):
     path.write_bytes(b'{"seed": 1}\n{"seed": 1}\n')
     with pytest.raises(ValueError, match="line 2 repeats seed 1"):
         read_runs(path)
+
+
+def test_a_campaign_of_the_heuristic_leader_runs(tmp_path, capsys):
+    """The heuristic leader has no policy file: its campaign is identified by its options alone (it once failed
+    every run, looking for the file of policy None)."""
+    out = tmp_path / "heuristic"
+    args = ["--leader", "heuristic", "--grid", "3x3", "--robots", "6", "--initial", "6,0,0,0,0,0,0,0,0", "--target",
+            "0,0,0,0,6,0,0,0,0", "--max-iterations", "2", "--seeds", "0-1", "--workers", "1", "--out", str(out)]
+    assert main(args) == 0, capsys.readouterr().err
+    assert [row["seed"] for row in _lines(out)] == [0, 1]
+    assert json.loads((out / "campaign.json").read_text())["policy_sha256"] is None
+    assert main(args) == 0  # resumed: nothing to do
+    assert "0 runs now, 2 there already" in capsys.readouterr().out

@@ -120,8 +120,10 @@ def run_seed(options: argparse.Namespace, seed: int) -> dict:
 
 
 def _settings(options: argparse.Namespace) -> dict:
-    """What identifies a campaign: the experiment options (as JSON values) and the policy file's SHA-256."""
-    digest = hashlib.sha256(resolve_policy(options.policy).read_bytes()).hexdigest()
+    """What identifies a campaign: the experiment options (as JSON values) and the policy file's SHA-256 (None for
+    the heuristic leader, which has no file: its options say all of it)."""
+    digest = (None if options.policy is None
+              else hashlib.sha256(resolve_policy(options.policy).read_bytes()).hexdigest())
     return json.loads(json.dumps({"format": _FORMAT, "options": vars(options), "policy_sha256": digest}))
 
 
@@ -422,7 +424,7 @@ def run_campaign(options: argparse.Namespace, seeds: Sequence[int], out: str | P
     else:
         from distributed import as_completed  # the optional Dask cluster, as robotherd.study.cluster's
 
-        digest = settings["policy_sha256"][:8] + hashlib.sha256(json.dumps(settings).encode()).hexdigest()[:8]
+        digest = hashlib.sha256(json.dumps(settings).encode()).hexdigest()[:16]  # the policy's digest is in it
         with dask_client(scheduler, workers) as client:
             begin()
             futures = {client.submit(run_seed, options, seed, key=f"robotherd-run-{digest}-{seed}"): seed
