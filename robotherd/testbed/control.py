@@ -60,7 +60,9 @@ robot driving east and one driving south-west across it, in a 100-robot fleet, s
 way whose centre moved less than ``stall_distance`` is stalled, and the lowest-numbered stalled robot of each group
 within ``2 rho`` of each other reverses the sense of its turn (``-phi_i``) for the next period, going round the
 other side; a robot that moves returns to the plain rule. The numbering breaks the symmetry that the rule alone
-cannot, and a flow of robots that moves is never touched.
+cannot, and a flow of robots that moves is never touched. It reverses only the turn at a blocker on its way: a
+parked blocker is passed on its open side already, and reversing that turn every period sent a robot creeping
+between a parked one and the wall back and forth for whole drive timeouts.
 
 The rule is deterministic, identical for all robots, and vanishes when nobody is ahead or within ``e`` of the
 goal. The last factor matters: a turned field around a goal with a neighbour parked nearby makes a unicycle, whose
@@ -278,7 +280,8 @@ def right_hand_kernel(u, points, goal_distance, max_angle, onset, safety_radius,
             side = 1.0 if lateral >= 0.0 else -1.0  # +1: the blocker is on the left (or dead ahead), turn right
             room = _wall_distance(points[blocker, 0], points[blocker, 1], side * u[i, 1], -side * u[i, 0], bounds)
             phi *= side if room >= clearance else -side
-        phi *= sense[i]
+        else:  # on its way too: the right-hand rule, unless the stall breaker reverses it
+            phi *= sense[i]
         c, s = np.cos(phi), np.sin(phi)
         turned[i, 0], turned[i, 1] = c * u[i, 0] + s * u[i, 1], -s * u[i, 0] + c * u[i, 1]
 
