@@ -266,3 +266,18 @@ def test_the_stall_breaker_frees_a_crossing_that_the_right_hand_rule_holds():
         report = testbed.drive_to(goals, timeout=40.0)
         assert np.flatnonzero(~report.arrived).tolist() == stuck
         assert report.collisions == report.boundary_violations == report.qp_failures == 0
+
+
+def test_a_robot_passing_a_row_along_the_wall_is_not_sent_back_and_forth():
+    """Ten robots from sarsa seed 82, iteration 13 (the 3.2 x 2.0 m arena): robot 5 drives east along the bottom
+    wall past robots 6 and 7, which shift one slot west. Between the settling robot 7 and the wall there is no room,
+    so robot 5 passes above it; when the stall breaker reversed that turn every 2 s too, robot 5 went back and
+    forth and stood for the whole drive."""
+    initial = np.array([[-1.2, 0.5, -2.562], [-0.4, 0.5, 2.361], [-0.8, -0.25, -1.177], [-1.35, -0.244, -1.597],
+                        [0.8, 0.5, -1.223], [-1.35, -0.75, -1.527], [-0.8, -0.751, 0.314], [-0.247, -0.753, 0.945],
+                        [0.798, -0.499, -1.825], [-0.25, -0.25, 0.234]])
+    goals = np.array([[-1.2, 0.5], [-0.4, 0.5], [-0.8, -0.25], [-1.35, -0.25], [0.8, 0.5], [0.4, -0.5],
+                      [-1.35, -0.75], [-0.8, -0.75], [1.2, -0.5], [-0.25, -0.25]])
+    report = physics.Testbed(10, initial=initial, barrier=CONFIG).drive_to(goals, timeout=60.0)
+    assert report.arrived.all(), np.flatnonzero(~report.arrived)
+    assert report.collisions == report.boundary_violations == report.qp_failures == 0
