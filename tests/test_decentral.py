@@ -255,7 +255,8 @@ def test_a_crossing_beside_a_parked_robot_does_not_stall():
 def test_the_stall_breaker_frees_a_crossing_that_the_right_hand_rule_holds():
     """Six robots from a 100-robot run (seed 2, iteration 2): robot 1 drives east, robot 2 south-west across it,
     robot 3 parked below them. Both turn to their right, into each other and the parked robot, and with the
-    breaker off they stand for the whole drive; reversing the turn of the lower-numbered one frees them."""
+    breaker off they stand for the whole drive (the supervisor's 60 s); the lower-numbered one backing off for a
+    period frees them."""
     initial = np.array([[-4.379, 1.114, 2.42], [-3.734, 1.282, -0.856], [-3.513, 1.333, -1.561],
                         [-3.576, 1.111, -2.115], [-3.576, 1.855, -1.618], [-4.379, 1.855, -0.492]])
     goals = np.array([[-4.379, 1.113], [0.424, 1.696], [-4.333, -0.417], [-3.577, 1.113], [-3.577, 1.855],
@@ -263,7 +264,7 @@ def test_the_stall_breaker_frees_a_crossing_that_the_right_hand_rule_holds():
     grid = ArenaGrid(2, 2, 9.5, 5.9375)
     for drive, stuck in ((physics.DriveConfig(stall_time=1e9), [1, 2]), (physics.DriveConfig(), [])):
         testbed = physics.Testbed(6, initial=initial, grid=grid, barrier=CONFIG, drive=drive)
-        report = testbed.drive_to(goals, timeout=40.0)
+        report = testbed.drive_to(goals, timeout=60.0)
         assert np.flatnonzero(~report.arrived).tolist() == stuck
         assert report.collisions == report.boundary_violations == report.qp_failures == 0
 

@@ -280,8 +280,9 @@ def right_hand_kernel(u, points, goal_distance, max_angle, onset, safety_radius,
             side = 1.0 if lateral >= 0.0 else -1.0  # +1: the blocker is on the left (or dead ahead), turn right
             room = _wall_distance(points[blocker, 0], points[blocker, 1], side * u[i, 1], -side * u[i, 0], bounds)
             phi *= side if room >= clearance else -side
-        else:  # on its way too: the right-hand rule, unless the stall breaker reverses it
-            phi *= sense[i]
+        elif sense[i] < 0.0:  # on its way too, and the stall breaker picked i: it backs off, giving way
+            turned[i, 0], turned[i, 1] = -u[i, 0], -u[i, 1]
+            continue
         c, s = np.cos(phi), np.sin(phi)
         turned[i, 0], turned[i, 1] = c * u[i, 0] + s * u[i, 1], -s * u[i, 0] + c * u[i, 1]
 
