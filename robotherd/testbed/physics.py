@@ -12,7 +12,7 @@ the simulation (the free joint of each chassis), commands are held for one perio
 
     u = position_controller(c, g)          single-integrator velocity of the projected point, m/s
     u = right_hand_rule(u, p, |g - c|)     deadlock breaker: a blocked robot passes on the right (robotherd.testbed.control),
-                                           the turn reversed for robots the stall breaker picks every stall_time s
+                                           and a robot the stall breaker picks every stall_time s backs off
     w = certificate.filter(pose, u)        safe wheel speeds within +-12.5 rad/s: BarrierConfig.safety picks the
                                            central QP (robotherd.testbed.barriers) or one per robot
                                            (robotherd.testbed.decentral)
@@ -357,7 +357,7 @@ class Testbed:
     def command(self, goals: np.ndarray, poses: np.ndarray, sense: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray]:
         """Wheel speeds (n, 2) rad/s toward ``goals`` (n, 2) from ``poses`` (n, 3), and the saturated mask (n,);
-        ``sense`` (n,): +1, or -1 for a robot whose right-hand turn the stall breaker reverses (default all +1)."""
+        ``sense`` (n,): +1, or -1 for a robot the stall breaker makes back off (default all +1)."""
         c, b = self.drive_config, self.barrier.config
         u = np.empty((self.n_robots, 2))
         sense = np.ones(self.n_robots) if sense is None else sense
@@ -460,8 +460,8 @@ def _observe(qpos, qvel, qpos_addresses, qvel_addresses, goals, arena, position_
 @numba.njit(cache=True)
 def _nominal(poses, goals, gain, speed_limit, d, bias_angle, bias_onset, safety_radius, settle_radius, bounds, sense,
              u):
-    """The nominal velocities (n, 2), m/s, into ``u``: the position controller, then the right-hand rule (its turn
-    times ``sense`` (n,), +1 or -1: reversed by the stall breaker)."""
+    """The nominal velocities (n, 2), m/s, into ``u``: the position controller, then the right-hand rule
+    ``sense`` (n,): -1 where the stall breaker makes a robot back off)."""
     n = poses.shape[0]
     points = np.empty((n, 2))
     goal_distance = np.empty(n)
