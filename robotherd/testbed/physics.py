@@ -461,7 +461,7 @@ def _observe(qpos, qvel, qpos_addresses, qvel_addresses, goals, arena, position_
 def _nominal(poses, goals, gain, speed_limit, d, bias_angle, bias_onset, safety_radius, settle_radius, bounds, sense,
              u):
     """The nominal velocities (n, 2), m/s, into ``u``: the position controller, then the right-hand rule
-    ``sense`` (n,): -1 where the stall breaker makes a robot back off)."""
+    (``sense`` (n,): -1 where the stall breaker makes a robot back off)."""
     n = poses.shape[0]
     points = np.empty((n, 2))
     goal_distance = np.empty(n)
