@@ -164,7 +164,8 @@ def _off_sum_codes(parts, D, lo, hi, total, strict, out):
         if s != D and upper_ok:
             if n_out == out.shape[0]:
                 grown = np.empty(2 * out.shape[0], dtype=np.int64)
-                grown[:n_out] = out
+                for i in range(n_out):  # not grown[:n_out] = out: its shape check compiles 3 s of error message
+                    grown[i] = out[i]
                 out = grown
             out[n_out] = code
             n_out += 1

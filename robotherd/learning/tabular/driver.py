@@ -13,7 +13,7 @@ from robotherd.chain.task import HerdingTask
 from robotherd.learning.planning import plan_moves
 from robotherd.learning.tabular.config import TrainConfig
 from robotherd.learning.tabular.index import check_table_size, table_index, table_shape, task_arrays
-from robotherd.learning.tabular.kernels import LearningRule, _train_chunk
+from robotherd.learning.tabular.kernels import LearningRule, _dtmc_chunk, _meanfield_chunk
 
 __all__ = ["TrainProgress", "TrainResult", "TrainState", "check_trainable", "new_state", "run_chunks", "train"]
 
@@ -140,13 +140,18 @@ def train(
     arrays = task_arrays(task, tables=config.model == "dtmc", index=table_index(task, config.model),
                          symmetric=config.symmetric)
     rule = LearningRule.of(config)
-    meanfield = config.model == "meanfield"
     m = task.n_vertices
-    scratch = (np.empty(m, dtype=np.int64), np.empty(m, dtype=np.float64), np.empty(m, dtype=np.int64))
+    counts, levels = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64)
+    if config.model == "meanfield":
+        fractions = np.empty(m, dtype=np.float64)
 
-    def chunk(q, alphas, epsilons, episode, last, budget, rng, lengths):
-        return _train_chunk(q, rule, arrays, meanfield, alphas, epsilons, episode, last, budget, rng, lengths,
-                            *scratch)
+        def chunk(q, alphas, epsilons, episode, last, budget, rng, lengths):
+            return _meanfield_chunk(q, rule, arrays, alphas, epsilons, episode, last, budget, rng, lengths, counts,
+                                    fractions, levels)
+    else:
+        def chunk(q, alphas, epsilons, episode, last, budget, rng, lengths):
+            return _dtmc_chunk(q, rule, arrays, alphas, epsilons, episode, last, budget, rng, lengths, counts,
+                               levels)
 
     result = run_chunks(chunk, task, config, shape, progress, state, chunk_seconds, until)
     if config.plan_moves:  # the training state keeps the learnt moves, so a resumed run ends with the same table

@@ -298,24 +298,36 @@ def _meanfield_episode(q, rule, task, alpha, epsilon, counts, fractions, levels,
 
 
 @numba.njit(cache=True, _nrt=False)
-def _train_chunk(q, rule, task, meanfield, alphas, epsilons, first, last, step_budget, rng, lengths, counts,
-                 fractions, levels):
-    """Run episodes ``first, first+1, ..., last-1`` (on the mean-field model when ``meanfield``, else the count
-    chain) until all are done or ``step_budget`` steps were spent (checked between episodes only); returns
-    ``(next_episode, steps)``. ``lengths[e]`` receives each episode's length; ``counts``, ``levels`` (int64) and
-    ``fractions`` (float64), each of length M, are scratch.
+def _dtmc_chunk(q, rule, task, alphas, epsilons, first, last, step_budget, rng, lengths, counts, levels):
+    """Run episodes ``first, first+1, ..., last-1`` on the count chain until all are done or ``step_budget`` steps
+    were spent (checked between episodes only); returns ``(next_episode, steps)``. ``lengths[e]`` receives each
+    episode's length; ``counts`` and ``levels`` (int64, each of length M) are scratch.
 
     Compiled without numba's reference counting (``_nrt=False``), so it allocates nothing (hence the scratch
     arrays from the caller, who owns every array for the call). With it, every array handed to an inlined helper
     (``repel``, ``observe_counts``, ``level_group``, ``_td_step``, ...) was an atomic incref and decref that
-    LLVM could not prune across the helpers' branches: about half of the trainer's time (perf, README)."""
+    LLVM could not prune across the helpers' branches: about half of the trainer's time (perf, README).
+
+    Each model has its chunk kernel (:func:`_meanfield_chunk`), so that a run compiles only its own episode: with
+    both episodes inlined into one kernel the first run of an install compiled the mean field's too."""
     steps = 0
     e = first
     while e < last and steps < step_budget:
-        if meanfield:
-            k = _meanfield_episode(q, rule, task, alphas[e], epsilons[e], counts, fractions, levels, rng)
-        else:
-            k = _dtmc_episode(q, rule, task, alphas[e], epsilons[e], counts, levels, rng)
+        k = _dtmc_episode(q, rule, task, alphas[e], epsilons[e], counts, levels, rng)
+        lengths[e] = k
+        steps += k
+        e += 1
+    return e, steps
+
+
+@numba.njit(cache=True, _nrt=False)
+def _meanfield_chunk(q, rule, task, alphas, epsilons, first, last, step_budget, rng, lengths, counts, fractions,
+                     levels):
+    """:func:`_dtmc_chunk` on the mean-field model; ``fractions`` (float64, length M) is scratch too."""
+    steps = 0
+    e = first
+    while e < last and steps < step_budget:
+        k = _meanfield_episode(q, rule, task, alphas[e], epsilons[e], counts, fractions, levels, rng)
         lengths[e] = k
         steps += k
         e += 1
