@@ -10,6 +10,13 @@ file, so a mutated kernel is recompiled like any edit. Each module is mutated wi
 every mutant costs a numba compile and a run of the module's tests), and tested with its own tests, stopping at the
 first failure. Prints per module: mutants in scope, sampled, killed (a failing test or a timeout), survived, and each
 survivor's operator and line.
+
+Every test run, the unmutated baseline's included, has a numba cache of its own (``--test-mutant``: a fresh
+``NUMBA_CACHE_DIR``, removed after the run). With one cache for all, a kernel of another file that inlines or calls
+the mutated one (the trainer's kernel inlines the samplers) was loaded from the cache as compiled before the
+mutation (numba checks only the stamp of the kernel's own file), so the mutant never ran there. Each run therefore
+compiles every kernel its tests call; a module's timeout is at least three times its baseline's run (a mutant that
+times out counts as killed).
 """
 
 from __future__ import annotations
@@ -17,24 +24,26 @@ from __future__ import annotations
 import argparse
 import os
 import random
+import shlex
 import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
-MODULES = {  # module: (its tests, the functions mutated, timeout of one test run in s, mutants sampled)
-    "sampling": ("tests/test_sampling.py tests/test_swarm.py", "_binomial_btrs binomial _stirling_tail "
+MODULES = {  # module under robotherd/: (its tests, the functions mutated, least timeout of a test run in s, mutants)
+    "chain/sampling": ("tests/test_sampling.py tests/test_swarm.py", "_binomial_btrs binomial _stirling_tail "
                  "_binomial_inversion tabulated_binomial binomial_table _cdf_rows", 60, 30),
-    "swarm": ("tests/test_swarm.py", "repel step_inplace step_batch_inplace mean_field_step_inplace mean_field_step",
+    "chain/swarm": ("tests/test_swarm.py", "repel step_inplace step_batch_inplace mean_field_step_inplace mean_field_step",
               30, 25),
-    "task": ("tests/test_task.py", "level counts_terminal squared_error differences levels terminal_rows fractions "
+    "chain/task": ("tests/test_task.py", "level counts_terminal squared_error differences levels terminal_rows fractions "
              "mse reward kernel_target_counts _whole_counts check_fractions", 30, 25),
-    "barriers": ("tests/test_barriers.py", "_qp_numbers _objective_matrix filter _solve_osqp", 30, 40),
-    "supervisor": ("tests/test_supervisor.py", "counts _repel run", 60, 15),
-    "tabular": ("tests/test_tabular.py", "_td_update _row_max _td_step _choose", 60, 25),
+    "testbed/barriers": ("tests/test_barriers.py", "_qp_numbers _objective_matrix filter _solve_osqp", 30, 40),
+    "testbed/supervisor": ("tests/test_supervisor.py", "counts _repel run", 60, 15),
+    "learning/tabular/kernels": ("tests/test_tabular.py", "_td_update _row_max _td_step _choose", 60, 25),
 }
 EXCLUDED = [  # keep + <-> -, * <-> /, < <-> <=, > <-> >=, == <-> !=, -x -> +x, numbers, not, True/False, and/or,
     # break/continue, empty loops; removing a decorator (@numba.njit, a cache) changes no result
@@ -50,11 +59,24 @@ EXCLUDED = [  # keep + <-> -, * <-> /, < <-> <=, > <-> >=, == <-> !=, -x -> +x, 
 ]
 
 
-def config(module: str) -> str:
-    tests, _, timeout, _ = MODULES[module]
+def test_command(module: str) -> list[str]:
+    """The command that tests one mutant of ``module``: its tests, through :func:`test_mutant`."""
+    return [sys.executable, str(Path(__file__).resolve()), "--test-mutant", *MODULES[module][0].split()]
+
+
+def test_mutant(tests: list[str]) -> int:
+    """Run ``pytest -x -q`` on ``tests`` with an empty ``NUMBA_CACHE_DIR`` of their own (module docstring);
+    returns pytest's exit status."""
+    with tempfile.TemporaryDirectory(prefix="robotherd-mutant-numba-") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        return subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests],
+                              env=env).returncode
+
+
+def config(module: str, timeout: float) -> str:
     excluded = ",\n".join(f"  {e!r}" for e in EXCLUDED)
     return (f'[cosmic-ray]\nmodule-path = "robotherd/{module}.py"\ntimeout = {float(timeout)}\nexcluded-modules = []\n'
-            f'test-command = "{sys.executable} -m pytest -x -q -p no:cacheprovider {tests}"\n\n'
+            f'test-command = "{shlex.join(test_command(module))}"\n\n'
             f'[cosmic-ray.distributor]\nname = "local"\n\n'
             f'[cosmic-ray.filters.operators-filter]\nexclude-operators = [\n{excluded}\n]\n')
 
@@ -94,11 +116,19 @@ def summary(session: Path) -> tuple[int, int, list[str]]:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("modules", nargs="*", default=list(MODULES), choices=list(MODULES), metavar="MODULE",
+    p.add_argument("modules", nargs="*", metavar="MODULE",  # no choices=: Python 3.11 checks [] against them
                    help=f"modules to mutate (default: all of {', '.join(MODULES)})")
     p.add_argument("--sample", type=int, metavar="K", help="mutants sampled per module (default: MODULES' own)")
     p.add_argument("--work", type=Path, help="working folder (default: a new temporary one, kept for the reports)")
+    p.add_argument("--test-mutant", nargs="+", metavar="TEST", help="what cosmic-ray runs per mutant: these tests "
+                   "with a fresh numba cache (module docstring)")
     args = p.parse_args()
+    if args.test_mutant:
+        return test_mutant(args.test_mutant)
+    unknown = [m for m in args.modules if m not in MODULES]
+    if unknown:
+        p.error(f"unknown module {unknown[0]!r}; choose among {', '.join(MODULES)}")
+    modules = args.modules or list(MODULES)
     if shutil.which("cosmic-ray") is None:
         print("mutation: cosmic-ray is not installed (pip install cosmic-ray)", file=sys.stderr)
         return 2
@@ -107,9 +137,17 @@ def main() -> int:
         shutil.copytree(ROOT / name, work / name, dirs_exist_ok=True, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy2(ROOT / "pyproject.toml", work / "pyproject.toml")
     env = dict(os.environ, PYTHONPATH=str(work))
-    for module in args.modules:
-        toml, session = work / f"{module}.toml", work / f"{module}.sqlite"
-        toml.write_text(config(module))
+    for module in modules:
+        name = module.replace("/", ".")
+        toml, session = work / f"{name}.toml", work / f"{name}.sqlite"
+        start = time.perf_counter()
+        baseline = subprocess.run(["nice", "-n", "15", *test_command(module)], cwd=work, env=env, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)
+        if baseline.returncode != 0:
+            print(f"mutation: the unmutated tests of {module} fail ({' '.join(test_command(module))} in {work})",
+                  file=sys.stderr)
+            return 1
+        toml.write_text(config(module, max(MODULES[module][2], 3 * (time.perf_counter() - start))))
         session.unlink(missing_ok=True)
         for command in (["cosmic-ray", "init", toml, session], ["cr-filter-operators", session, toml]):
             subprocess.run([str(c) for c in command], cwd=work, env=env, check=True)
