@@ -70,7 +70,7 @@ def test_mutant(tests: list[str]) -> int:
     with tempfile.TemporaryDirectory(prefix="robotherd-mutant-numba-") as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
         return subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests],
-                              env=env).returncode
+                              env=env, check=False).returncode
 
 
 def config(module: str, timeout: float) -> str:
@@ -141,8 +141,8 @@ def main() -> int:
         name = module.replace("/", ".")
         toml, session = work / f"{name}.toml", work / f"{name}.sqlite"
         start = time.perf_counter()
-        baseline = subprocess.run(["nice", "-n", "15", *test_command(module)], cwd=work, env=env, stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.DEVNULL)
+        baseline = subprocess.run(["nice", "-n", "15", *test_command(module)], cwd=work, env=env, check=False,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         if baseline.returncode != 0:
             print(f"mutation: the unmutated tests of {module} fail ({' '.join(test_command(module))} in {work})",
                   file=sys.stderr)
