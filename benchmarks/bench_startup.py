@@ -8,9 +8,14 @@ Each command is the README's example, kept short (:data:`COMMANDS`). For each it
 runs of the process's wall time and CPU time (user + system, ``resource.getrusage`` of the child: the steadier
 figure on a shared machine), and with ``--cold`` the one cold run's figures first. A cold run has a fresh
 ``NUMBA_CACHE_DIR`` (a temporary folder), and the warm runs then use that folder too; without ``--cold`` the warm
-runs use the usual cache beside the sources, filled by one untimed run. For the experiment it also prints its run
-loop's wall time (``--json``'s ``wall_time``: from the first iteration to the last) and the ratio of the whole
-process to it.
+runs use the usual cache beside the sources, filled by one untimed run. The runs write Python's bytecode cache as
+an installed wheel has it (``PYTHONDONTWRITEBYTECODE`` is dropped from their environment: with it every run
+compiled robotherd's sources again, 0.1 s). For the experiment it also prints its run loop's wall time
+(``--json``'s ``wall_time``: from the first iteration to the last) and the ratio of the whole process to it.
+
+First of all it prints the same figures for the *floor* (:data:`FLOOR`): a process that imports numpy and numba
+and calls one cached kernel, the least any of these commands can take (numba's first call of a cached kernel
+loads its compiler's registries, scipy.linalg among them, whatever the kernel).
 """
 
 from __future__ import annotations
@@ -28,6 +33,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
+FLOOR = ("import numba\n\n\n@numba.njit(cache=True)\ndef one(x):\n    return x + 1\n\n\n"
+         "one(1)\n")
+"""The floor's program: numpy and numba imported, one cached kernel called."""
 COMMANDS = {
     "train": ["robotherd.train", "--algo", "sarsa", "--agents", "100", "--D", "20", "--episodes", "5000", "--out",
               "{tmp}/paper.npz", "--quiet"],
@@ -40,14 +48,14 @@ and the 10-robot experiment without video."""
 
 
 def timed(args: list[str], env: dict) -> tuple[float, float, str]:
-    """``(wall s, CPU s of the child, stdout)`` of one run of ``python -m ARGS``."""
+    """``(wall s, CPU s of the child, stdout)`` of one run of ``python ARGS``."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", *args], cwd=ROOT, env=env, capture_output=True, text=True)
+    done = subprocess.run([sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode not in (0, 1):  # 1: the experiment did not reach its target (it does, with sarsa)
-        raise SystemExit(f"python -m {' '.join(args)} failed ({done.returncode}):\n{done.stderr}")
+        raise SystemExit(f"python {' '.join(args)} failed ({done.returncode}):\n{done.stderr}")
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return wall, cpu, done.stdout
 
@@ -84,12 +92,14 @@ def main() -> None:
     load = os.getloadavg()[0]
     print(f"load average {load:.1f} on {os.cpu_count()} CPUs at the start")
     with tempfile.TemporaryDirectory(prefix="robotherd-startup-") as tmp:
-        env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+        env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONDONTWRITEBYTECODE")}
         if args.cold:
             env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba-cache")
-        for name in names:
-            command = [a.format(tmp=tmp) for a in COMMANDS[name]]
-            print(f"{name}: python -m {' '.join(command)}")
+        floor = Path(tmp) / "floor.py"
+        floor.write_text(FLOOR)
+        for name in ["floor", *names]:
+            command = [str(floor)] if name == "floor" else ["-m", *(a.format(tmp=tmp) for a in COMMANDS[name])]
+            print(f"{name}: python {' '.join(command)}")
             first = timed(command, env)  # cold with --cold; else it makes sure the cache is filled
             if args.cold:
                 print(line("cold", [first]))
