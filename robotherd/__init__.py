@@ -10,21 +10,22 @@ Importing the package registers the Gymnasium environments ``robotherd/Herding-v
 ``gym.make_vec(..., vectorization_mode="vector_entry_point")``: :mod:`robotherd.vector_env`) and the goal-based
 ``robotherd/HerdingGoal-v0``. Started as a program
 (``python -m robotherd.NAME``), it first takes SIGINT and SIGTERM (:func:`robotherd.cli.catch_interrupts`), so
-an interrupt during the imports ends the program with one line instead of a traceback.
+an interrupt during the imports ends the program with one line instead of a traceback, and registers no
+environment: no command makes one, and importing Gymnasium took 0.02-0.04 s of CPU of every command's start-up.
 """
 
 import sys
 
+_program = None  # the robotherd module started as a program (python -m robotherd.NAME), if any
 if sys.argv[:1] == ["-m"] and "-m" in sys.orig_argv[1:-1]:  # runpy is locating the module of "-m"
     _module = sys.orig_argv[sys.orig_argv.index("-m", 1) + 1]
     if _module.startswith("robotherd."):
         from robotherd import cli
 
         cli.catch_interrupts(f"python -m {_module}")
+        _program = _module
 
-import gymnasium  # noqa: E402 - after the interrupt handlers
-
-from robotherd._version import __version__  # noqa: E402
+from robotherd._version import __version__  # noqa: E402 - after the interrupt handlers
 from robotherd.chain.graph import Graph, grid  # noqa: E402
 from robotherd.chain.task import HerdingTask  # noqa: E402
 from robotherd.learning.policy import Policy, load_policy, save_policy  # noqa: E402
@@ -35,7 +36,10 @@ __all__ = ["ENV_ID", "GOAL_ENV_ID", "Graph", "HerdingTask", "Policy", "__version
 ENV_ID = "robotherd/Herding-v0"
 GOAL_ENV_ID = "robotherd/HerdingGoal-v0"
 
-for _id, _entry, _vector in ((ENV_ID, "robotherd.env:HerdingEnv", "robotherd.vector_env:HerdingVectorEnv"),
-                             (GOAL_ENV_ID, "robotherd.env:HerdingGoalEnv", None)):
-    if _id not in gymnasium.registry:
-        gymnasium.register(id=_id, entry_point=_entry, vector_entry_point=_vector, max_episode_steps=5000)
+if _program is None:
+    import gymnasium
+
+    for _id, _entry, _vector in ((ENV_ID, "robotherd.env:HerdingEnv", "robotherd.vector_env:HerdingVectorEnv"),
+                                 (GOAL_ENV_ID, "robotherd.env:HerdingGoalEnv", None)):
+        if _id not in gymnasium.registry:
+            gymnasium.register(id=_id, entry_point=_entry, vector_entry_point=_vector, max_episode_steps=5000)

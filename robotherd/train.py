@@ -58,7 +58,6 @@ from robotherd.chain.graph import grid
 from robotherd.chain.task import PAPER_INITIAL, PAPER_TARGET, REWARDS, HerdingTask
 from robotherd.judge.curves import curve_png, curve_point, plot_png, write_curve
 from robotherd.judge.montecarlo import check_runs
-from robotherd.judge.optimum import solve
 from robotherd.learning.goal import GOAL_SETTINGS, default_target, new_goal_state, train_goals
 from robotherd.learning.neural.config import MAX_STEPS, PPOConfig
 from robotherd.learning.neural.files import NETWORK_ALGORITHMS, save_network
@@ -369,6 +368,8 @@ def _train(args: argparse.Namespace, task: HerdingTask, config, goals: bool) -> 
     if args.curve is not None and result.finished:
         write_curve(args.curve, points)
         if args.plot:
+            from robotherd.judge.optimum import solve  # scipy.sparse: only --plot's optimum line uses it
+
             optimum = solve(task).expected_iterations if task.n_agents <= 30 else None
             end = "exact target" if task.exact else f"MSE < {task.mu:g}"
             title = (f"{config.algo}, recipe {args.recipe}, N={task.n_agents}, beta={task.beta}, D={task.D}, {end}; "

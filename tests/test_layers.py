@@ -26,6 +26,7 @@ LAZY_THIRD_PARTY = {
     "distributed": "the optional Dask cluster",
     "dask": "the optional Dask cluster",
     "logging": "the Dask cluster's log levels",
+    "asyncio": "the Dask scheduler's check only (the experiment and the sweep start without it)",
     "numpy": "robotherd.files: the commands import it before their signal handlers are armed",
     "numba": "robotherd.cli's compile notice: cli is imported before the signal handlers are armed",
     "jax": "the optional extra 'neural'",
@@ -40,6 +41,8 @@ LAZY_OWN = {
         "the same: the experiment command checks its options with study.trial before it picks the GL backend",
     ("robotherd.train", "robotherd.learning.neural.train"):
         "it imports jax and optax, the optional extra 'neural', which the tabular training does not need",
+    ("robotherd.train", "robotherd.judge.optimum"):
+        "it imports scipy.sparse, which only --plot's line of the optimum needs (a training run's start-up must not)",
 }
 """Imports of robotherd modules inside a function body: (importer, imported) -> why."""
 
