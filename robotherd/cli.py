@@ -35,7 +35,7 @@ import signal
 import sys
 import traceback
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from typing import NoReturn
 
 from robotherd import files
@@ -309,10 +309,10 @@ def progress(total: int | None = None, unit: str = "it", desc: str | None = None
 
 def write_line(text: str) -> None:
     """Print ``text`` and a newline on stdout through any progress bar: the bar is cleared, the line written and
-    flushed, then the bar redrawn below it, so that the two never share a line."""
-    from tqdm import tqdm  # as in progress()
-
-    with tqdm.external_write_mode(file=sys.stdout):
+    flushed, then the bar redrawn below it, so that the two never share a line. (With tqdm not imported there is
+    no bar, and the line is only printed: a run without one does not import tqdm for its lines.)"""
+    bars = sys.modules.get("tqdm")  # imported by progress(), which every bar comes from
+    with nullcontext() if bars is None else bars.tqdm.external_write_mode(file=sys.stdout):
         sys.stdout.write(text + "\n")
         sys.stdout.flush()
 

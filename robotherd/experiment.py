@@ -259,6 +259,7 @@ def _campaign(args: argparse.Namespace, names: list[str]) -> int:
     scheduler = None if args.scheduler is None else scheduler_address(args.scheduler)
     out = files.check_folder(args.out or RENDERS / "campaigns" / _policy_label(args.policy or args.leader), "--out")
     options = argparse.Namespace(**{name: getattr(args, name) for name in names})
+    render.without_gl()  # before MuJoCo's import, here and in the local workers (they inherit the environment)
     first = build_supervisor(argparse.Namespace(**vars(options), seed=args.seeds[0]))  # every check, once
     task, policy = first.task, first.policy
     if args.leader is None:  # the heuristic plans for the task it is given
@@ -317,6 +318,8 @@ def main(argv=None) -> int:
         except render.RenderError as error:
             print(f"{PROG}: error: {error}", file=sys.stderr)
             return 3
+    else:
+        render.without_gl()
 
     if video is not None:
         _check_video_length(args)

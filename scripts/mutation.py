@@ -36,11 +36,11 @@ ROOT = Path(__file__).resolve().parent.parent
 
 MODULES = {  # module under robotherd/: (its tests, the functions mutated, least timeout of a test run in s, mutants)
     "chain/sampling": ("tests/test_sampling.py tests/test_swarm.py", "_binomial_btrs binomial _stirling_tail "
-                 "_binomial_inversion tabulated_binomial binomial_table _cdf_rows", 60, 30),
-    "chain/swarm": ("tests/test_swarm.py", "repel step_inplace step_batch_inplace mean_field_step_inplace mean_field_step",
-              30, 25),
-    "chain/task": ("tests/test_task.py", "level counts_terminal squared_error differences levels terminal_rows fractions "
-             "mse reward kernel_target_counts _whole_counts check_fractions", 30, 25),
+                       "_binomial_inversion tabulated_binomial binomial_table _cdf_rows", 60, 30),
+    "chain/swarm": ("tests/test_swarm.py", "repel step_inplace step_batch_inplace mean_field_step_inplace "
+                    "mean_field_step", 30, 25),
+    "chain/task": ("tests/test_task.py", "level counts_terminal squared_error differences levels terminal_rows "
+                   "fractions mse reward kernel_target_counts _whole_counts check_fractions", 30, 25),
     "testbed/barriers": ("tests/test_barriers.py", "_qp_numbers _objective_matrix filter _solve_osqp", 30, 40),
     "testbed/supervisor": ("tests/test_supervisor.py", "counts _repel run", 60, 15),
     "learning/tabular/kernels": ("tests/test_tabular.py", "_td_update _row_max _td_step _choose", 60, 25),

@@ -45,6 +45,8 @@ warm_up() {
 }
 echo "setup: compiling the numba kernels (once; a minute or two) ..."
 warm_up robotherd.train --algo sarsa --agents 100 --D 20 --episodes 20 --out "$warm/paper.npz" --quiet
+warm_up robotherd.train --algo sarsa --model meanfield --agents 100 --D 20 --episodes 20 --out "$warm/meanfield.npz" \
+  --quiet  # the mean field has a kernel of its own (learning.tabular.kernels._meanfield_chunk)
 warm_up robotherd.train --algo qlearning --recipe robotherd --agents 10 --beta 0.1 --D 10 --exact --episodes 20 \
   --out "$warm/recipe.npz" --quiet
 warm_up robotherd.train --algo qlearning --recipe robotherd --agents 10 --beta 0.1 --D 10 --exact --target any \

@@ -3,11 +3,26 @@
 import mujoco
 import numpy as np
 import pytest
+from scipy.optimize import linear_sum_assignment
 
 from robotherd.learning.policy import load_policy
 from robotherd.testbed.arena import ArenaGrid
 from robotherd.testbed.control import projected_points
-from robotherd.testbed.supervisor import Supervisor, SupervisorConfig
+from robotherd.testbed.supervisor import Supervisor, SupervisorConfig, optimal_assignment
+
+
+def test_the_goal_slots_are_assigned_as_linear_sum_assignment_assigns_them():
+    rng = np.random.default_rng(5)
+    for k in (1, 2, 3, 7, 12, 40):
+        centres, slots = rng.uniform(-1, 1, (k, 2)), rng.uniform(-1, 1, (k, 2))
+        cost = ((centres[:, None, :] - slots[None, :, :]) ** 2).sum(axis=2)
+        cost[0, 0] = 0.0  # a robot exactly on a slot: an edge of weight 0, not a missing one
+        rows, columns = optimal_assignment(cost)
+        expected_rows, expected_columns = linear_sum_assignment(cost)
+        assert rows.tolist() == expected_rows.tolist() and columns.tolist() == expected_columns.tolist()
+    tied = np.array([[1.0, 1.0, 2.0], [1.0, 1.0, 2.0], [0.0, 3.0, 3.0]])  # two optima, of sum 3
+    rows, columns = optimal_assignment(tied)
+    assert rows.tolist() == [0, 1, 2] and sorted(columns.tolist()) == [0, 1, 2] and tied[rows, columns].sum() == 3.0
 
 
 @pytest.mark.parametrize("name, seed", [("sarsa", 0), ("sarsa", 1), ("qlearning", 0), ("qlearning", 2)])

@@ -9,7 +9,6 @@ would not help). Worker processes are spawned, so a job's function must live in 
 
 from __future__ import annotations
 
-import asyncio
 import os
 import signal
 from collections.abc import Iterator
@@ -47,6 +46,8 @@ def check_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT) -> None:
     """Raise ``ValueError`` unless a Dask scheduler answers at ``address`` within ``timeout`` seconds, the connection
     and Dask's handshake included (a server that accepts TCP and never speaks Dask, or speaks HTTP, is refused in
     ``timeout`` instead of hanging the client)."""
+    import asyncio  # with the optional Dask cluster only: the commands that import this module start without it
+
     from distributed.comm import connect  # the optional Dask cluster
 
     async def identity():

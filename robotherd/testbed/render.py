@@ -9,8 +9,9 @@ random one) and the target (red) and current (blue) fraction of robots per cell,
 GL: MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when it is first imported. :func:`choose_gl_backend` must run
 before that: it keeps a backend the user set, else tries EGL and then OSMesa, each in a short child process (a
 backend that fails to start cannot be swapped inside one process), and raises :class:`RenderError` with the
-install hint when neither starts. Shadows, reflections, the skybox and multisampling are switched off in the
-renderer's scene and context (software GL renders them slowly); the model itself is left as it is.
+install hint when neither starts; a run without video takes none (:func:`without_gl`). Shadows, reflections, the
+skybox and multisampling are switched off in the renderer's scene and context (software GL renders them slowly); the
+model itself is left as it is.
 
 The MP4 (libx264's ``ultrafast`` preset: encoding takes a fifth of the CPU of ``veryfast``, which the software
 renderer needs, for files about three times larger, some 2 MB a minute at 720p) is written to a hidden temporary
@@ -29,7 +30,7 @@ import numpy as np
 from robotherd.files import commit, discard, temporary_beside
 
 __all__ = ["CURRENT_RGB", "LEADER_COLORS", "MAX_COLUMNS", "PANEL_SHARE", "RenderError", "TARGET_RGB", "VideoRecorder", "arena_aspect",
-           "choose_gl_backend", "draw_fraction_panel", "leader_rgb", "parse_size"]
+           "choose_gl_backend", "draw_fraction_panel", "leader_rgb", "parse_size", "without_gl"]
 
 _PROBE = "import mujoco; c = mujoco.GLContext(16, 16); c.make_current(); c.free()"
 _INSTALL_HINT = ("install Mesa's EGL (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri) or OSMesa "
@@ -122,6 +123,14 @@ def choose_gl_backend() -> str:
             return backend
     tried = f"MUJOCO_GL={chosen}" if chosen else "EGL and OSMesa"
     raise RenderError(f"off-screen rendering could not start with {tried}; {_INSTALL_HINT}")
+
+
+def without_gl() -> None:
+    """For a process that renders nothing: ``MUJOCO_GL=disable`` (unless the user set a backend) before MuJoCo is
+    imported, so that its import loads no OpenGL library (by default it loads GLFW: 0.05 s of CPU, twice that on
+    a loaded machine). MuJoCo cannot render in such a process afterwards."""
+    if "mujoco" not in sys.modules:
+        os.environ.setdefault("MUJOCO_GL", "disable")
 
 
 def arena_aspect(width: float = 3.2, height: float = 2.0) -> float:

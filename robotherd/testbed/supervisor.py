@@ -30,7 +30,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
+from scipy.sparse import csr_array
+from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
 from robotherd.chain.task import HerdingTask, whole_at
 from robotherd.learning.policy import Policy
@@ -38,7 +39,7 @@ from robotherd.testbed.arena import ArenaGrid
 from robotherd.testbed.barriers import BarrierConfig
 from robotherd.testbed.physics import CONTROL_PERIOD, DriveReport, Testbed
 
-__all__ = ["IterationRecord", "RunResult", "Status", "Supervisor", "SupervisorConfig"]
+__all__ = ["IterationRecord", "RunResult", "Status", "Supervisor", "SupervisorConfig", "optimal_assignment"]
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,16 @@ class Status:
     random: bool = False
 
 
+def optimal_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows, columns)`` of a least-cost assignment of the square ``cost`` (k, k): row ``rows[i]`` to column
+    ``columns[i]``, minimising ``cost[rows, columns].sum()`` (``cost >= 0``). Scipy's sparse Jonker-Volgenant
+    (``min_weight_full_bipartite_matching``) on ``cost + 1`` as a complete bipartite graph (its weights must not be
+    zero; the shift adds k to every assignment's sum): the assignment of ``scipy.optimize.linear_sum_assignment``
+    (a test says so), without importing scipy.optimize (0.1-0.2 s of CPU of the experiment's start-up: it imports
+    scipy.special, scipy.fft and scipy.spatial)."""
+    return min_weight_full_bipartite_matching(csr_array(cost + 1.0))
+
+
 class Supervisor:
     """Runs ``policy`` on a :class:`Testbed` of ``sum(initial_counts)`` robots.
 
@@ -231,7 +242,7 @@ class Supervisor:
 
         The cells are drawn first, robot by robot. Then every cell whose robots changed (the leader's, if a robot
         left, and each that received one) parks its ``k`` robots on its spread slots for ``k``, by an optimal
-        assignment (scipy's ``linear_sum_assignment``) minimising the sum of squared distances from the robots'
+        assignment (:func:`optimal_assignment`) minimising the sum of squared distances from the robots'
         centres to the slots. With that cost no two straight paths cross (swapping the ends of two crossing
         segments would shorten the sum), and a parked robot shifts to make room rather than wait on a slot behind
         it: an arrival takes the slots near its side of the cell. The other cells' robots stay where they are.
@@ -255,7 +266,7 @@ class Supervisor:
                 continue
             slots = self._layout(u, robots.size)
             cost = ((centres[robots, None, :] - slots[None, :, :]) ** 2).sum(axis=2)
-            rows, columns = linear_sum_assignment(cost)
+            rows, columns = optimal_assignment(cost)
             self.slot[robots[rows]] = columns
 
     def run(self, on_period: Callable[[Testbed, Status], None] | None = None,
