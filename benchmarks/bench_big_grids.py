@@ -2,13 +2,14 @@
 
 Usage: .venv/bin/python benchmarks/bench_big_grids.py --networks neural-mixed-tv[,neural-6x6-n100]
        [--settings 4x4:20,6x6:100,8x8:1000] [--targets 3] [--runs 1000] [--tv 0.1] [--beta 0.1]
-       [--max-iterations 20000] [--seed 0] [--no-heuristic]
+       [--max-iterations 20000] [--seed 0] [--temperature 1]
 
 The pairs are bench_heuristic.py's (``pairs``: per setting ``RxC:N``, ``--targets`` seeded start/target pairs, each a
 uniform composition of N, the stop rule ``TV = 1/2 sum_v |S_v - T_v| <= tv``). Every pair is run ``--runs`` times by
 the heuristic (``robotherd.judge.montecarlo.evaluate``, compiled, seed ``seed + pair``) and by every network
-(``robotherd.learning.neural.rollouts.network_rollouts``, batched in JAX, seed ``seed + pair``), the leader uniform,
-at most ``--max-iterations`` iterations (a run that did not end counts as the cap). The two engines draw from
+(``robotherd.learning.neural.rollouts.network_rollouts``, batched in JAX, seed ``seed + pair``; its actions drawn
+from ``softmax(logit / temperature)``, 1 the policy PPO trained, 0 greedy, which a cycle of moves can trap), the
+leader uniform, at most ``--max-iterations`` iterations (a run that did not end counts as the cap). The two engines draw from
 different generators (numpy's PCG64, JAX's threefry), so the runs are independent samples, not common random
 numbers: the ratio's interval is the delta method's on ``log(mean_net / mean_heur)``, ``exp(+-1.96 sqrt(s_n^2 /
 (R m_n^2) + s_h^2 / (R m_h^2)))``. Per setting the figure pools its pairs (equal weights: the mean of the pair
@@ -57,6 +58,8 @@ def main() -> None:
     parser.add_argument("--beta", type=float, default=0.1)
     parser.add_argument("--max-iterations", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--temperature", type=float, default=1.0,
+                        help="the networks' actions: 0 greedy, tau > 0 sampled from softmax(logit / tau)")
     args = parser.parse_args()
     networks = {}
     for name in args.networks.split(","):
@@ -78,7 +81,8 @@ def main() -> None:
             for name, network in networks.items():
                 start = time.perf_counter()
                 iterations, terminated = network_rollouts(network.with_task(task), task, args.runs,
-                                                          args.max_iterations, args.seed + i)
+                                                          args.max_iterations, args.seed + i,
+                                                          args.temperature)
                 outcomes[name] = (iterations, terminated, time.perf_counter() - start)
             heur = outcomes["heuristic"][0]
             for name, (iterations, terminated, seconds) in outcomes.items():

@@ -2,19 +2,21 @@
 
 The protocol is :mod:`robotherd.judge.montecarlo`'s: every run starts from the task's start counts with the leader
 uniform over the vertices and follows the network's greedy action (the largest masked logit, the lowest action on
-a tie, as :meth:`robotherd.learning.neural.files.Network.act`) until the task's terminal rule (exact, ``TV <= tv``
+a tie, as :meth:`robotherd.learning.neural.files.Network.act`), or with a temperature ``tau > 0`` an action drawn
+from ``softmax(logit / tau)`` (the policy itself at ``tau = 1``), until the task's terminal rule (exact, ``TV <= tv``
 or ``MSE < mu``: :meth:`robotherd.learning.neural.env_jax.JaxChain.terminal`, the count core's test) or
 ``max_iterations``; a start already terminal takes 0 iterations. The chain is
 :class:`robotherd.learning.neural.env_jax.JaxChain` (its :meth:`~JaxChain.advance`: the count core's moves and
 repulsion, no reset), the target ``T = g / G`` with ``G`` the smallest of N and D at which it is whole.
 
-A trapped run is stopped early, exactly: the greedy action depends on the counts, the leader's vertex and the
+A greedy run that is trapped is stopped early, exactly: the greedy action depends on the counts, the leader's vertex and the
 target only, and a move changes no count, so once the leader has made M moves in a row it has been at some vertex
 twice with the same counts and repeats that cycle of moves forever; such a run counts ``max_iterations`` and did
 not end, as the protocol would record it.
 
 Draws: run ``i`` takes the key ``fold_in(key(seed), i)``, its leader start from ``fold_in(k_i, 0)`` and the
-repulsion of iteration ``t`` (1, 2, ...) from ``fold_in(k_i, t)``, so a run's path depends on the seed and its
+repulsion of iteration ``t`` (1, 2, ...) from ``fold_in(k_i, t)`` (its sampled action from ``fold_in(fold_in(k_i,
+t), 1)``), so a run's path depends on the seed and its
 index only, not on which runs share a batch: :func:`network_rollouts` steps ``chunk`` iterations of all unfinished
 runs at a time under one ``jit``, then drops the finished ones (the batch padded to ``runs`` or a power of 4 from
 64, so that few shapes are compiled).
@@ -49,7 +51,7 @@ def target_levels(task: HerdingTask) -> tuple[int, np.ndarray]:
                      f"N={task.n_agents} nor D={task.D}: the JAX chain needs a target g/G")
 
 
-def _chunk_runner(network: Network, chain: JaxChain, chunk: int):
+def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: float):
     """A jitted ``(keys, state, done, ended, idle, iterations) -> (state, done, ended, idle, iterations)`` of
     ``chunk`` greedy iterations (``ended``: terminal; ``idle``: moves since the last Stay; ``done``: either ended
     or trapped, module docstring)."""
@@ -62,15 +64,20 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int):
         x, mask = observe(state.counts, state.leader, chain.target(state), state.n_agents, spec.exact, spec.mu,
                           graph, jnp, spec.tv)
         logits, _ = apply(params, x, mask, state.leader, network.config, graph, jnp)
-        action = jnp.argmax(logits, axis=1)
         step_keys = jax.vmap(jax.random.fold_in)(keys, state.t + 1)
+        if temperature > 0:
+            action_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(step_keys, 1)
+            action = jax.vmap(jax.random.categorical)(action_keys, logits / temperature)
+        else:
+            action = jnp.argmax(logits, axis=1)
         stepped, terminated = jax.vmap(chain.advance)(step_keys, state, action)
         state = jax.tree.map(lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (new.ndim - 1)), old, new),
                              stepped, state)
         iterations = iterations + (~done).astype(jnp.int32)
         idle = jnp.where(done, idle, jnp.where(action == graph.stay, 0, idle + 1))
         ended = ended | (~done & terminated)
-        return (keys, state, done | ended | (idle >= m), ended, idle, iterations), None
+        trapped = (idle >= m) if temperature == 0 else jnp.zeros_like(done)
+        return (keys, state, done | ended | trapped, ended, idle, iterations), None
 
     def run(keys, state, done, ended, idle, iterations):
         carry = (keys, state, done, ended, idle, iterations)
@@ -80,11 +87,12 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int):
 
 
 def network_rollouts(network: Network, task: HerdingTask, runs: int, max_iterations: int, seed: int,
-                     chunk: int = 64, progress: Callable[[int], object] | None = None
+                     temperature: float = 0.0, chunk: int = 64, progress: Callable[[int], object] | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
     """``(iterations, terminated)``, ``(runs,)`` int64 and bool: the test runs of ``network`` on ``task`` (any graph,
     N, beta, terminal rule; module docstring), each at most ``max_iterations`` iterations (a run that did not end
-    counts ``max_iterations``). ``progress(finished)`` is called after every chunk with the runs finished so far.
+    counts ``max_iterations``); ``temperature`` 0 is the greedy leader, ``tau > 0`` samples ``softmax(logit / tau)``
+    (1: the policy PPO trained). ``progress(finished)`` is called after every chunk with the runs finished so far.
 
     Raises:
         ValueError: runs or max_iterations below 1, a negative seed, a target that is not ``g / G``.
@@ -94,6 +102,8 @@ def network_rollouts(network: Network, task: HerdingTask, runs: int, max_iterati
             raise ValueError(f"{name} is {value!r}; it must be an integer >= 1")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed is {seed!r}; it must be an integer >= 0")
+    if isinstance(temperature, bool) or not isinstance(temperature, (int, float)) or not 0 <= temperature < np.inf:
+        raise ValueError(f"temperature is {temperature!r}; it must be a number >= 0 (0: greedy)")
     levels, goal = target_levels(task)
     chain = JaxChain(EnvSpec(task.graph, task.beta, (task.n_agents,), task.exact, float(task.mu), levels,
                              int(max_iterations), task.tv))
@@ -107,7 +117,7 @@ def network_rollouts(network: Network, task: HerdingTask, runs: int, max_iterati
     ended = np.array(jax.vmap(chain.terminal)(counts, goals, sizes))
     done, idle = ended.copy(), np.zeros(runs, dtype=np.int32)
     iterations = np.zeros(runs, dtype=np.int32)
-    runner = _chunk_runner(network, chain, chunk)
+    runner = _chunk_runner(network, chain, chunk, float(temperature))
     active = np.flatnonzero(~done)
     widths = [runs] + [4 ** k for k in range(3, 16) if 4 ** k < runs]  # the batch shapes compiled, a few at most
     while active.size and iterations[active].max() < max_iterations:
