@@ -228,13 +228,13 @@ class _Filming:
             self.failed = error
 
 
-def _check_video_length(args) -> None:
-    """Refuse a ``--speed`` at which the longest possible run (every iteration a Stay whose drive times out) makes
-    a video over :data:`MAX_VIDEO_SECONDS`."""
-    from robotherd.testbed.supervisor import SupervisorConfig  # imports MuJoCo: after the GL backend is chosen
+def _check_video_length(args, grid) -> None:
+    """Refuse a ``--speed`` at which the longest possible run (every iteration a Stay whose drive times out, in
+    ``grid``'s arena) makes a video over :data:`MAX_VIDEO_SECONDS`."""
+    from robotherd.testbed.supervisor import SupervisorConfig, drive_timeout  # imports MuJoCo: after the GL backend
 
     defaults = SupervisorConfig()
-    iteration = max(defaults.stay_hold_time + defaults.drive_timeout, defaults.leader_move_time)  # simulated s
+    iteration = max(defaults.stay_hold_time + drive_timeout(grid), defaults.leader_move_time)  # simulated s
     longest = args.max_iterations * iteration / args.speed
     if longest > MAX_VIDEO_SECONDS:
         raise ValueError(f"--speed {args.speed:g}: the video could run to {longest:.3g} s ({args.max_iterations} "
@@ -322,7 +322,7 @@ def main(argv=None) -> int:
         render.without_gl()
 
     if video is not None:
-        _check_video_length(args)
+        _check_video_length(args, checked[3])
     supervisor = build_supervisor(args, checked)
     task, policy, initial = supervisor.task, supervisor.policy, checked[1]
     if args.leader is None:  # the heuristic was trained for nothing: it plans for the task it is given

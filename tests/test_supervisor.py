@@ -8,7 +8,7 @@ from scipy.optimize import linear_sum_assignment
 from robotherd.learning.policy import load_policy
 from robotherd.testbed.arena import ArenaGrid
 from robotherd.testbed.control import projected_points
-from robotherd.testbed.supervisor import Supervisor, SupervisorConfig, optimal_assignment
+from robotherd.testbed.supervisor import Supervisor, SupervisorConfig, drive_timeout, optimal_assignment
 
 
 def test_the_goal_slots_are_assigned_as_linear_sum_assignment_assigns_them():
@@ -156,3 +156,17 @@ def test_a_robot_on_a_split_line_facing_across_it_is_counted_by_its_centre():
     assert grid.cell_of(poses[:2, :2]).tolist() == [0, 1]  # top left (x < 0) and top right (y > 0)
     assert grid.cell_of(projected_points(poses[:2])).tolist() == [1, 3]  # their points are across the lines
     assert supervisor.counts().tolist() == _counts_from_mujoco(testbed)
+
+
+def test_the_drive_timeout_scales_with_the_arena():
+    """60 s in the Robotarium's arena; in the 9.5 x 5.9375 m arena of 100 robots, whose 11.2 m diagonal takes 62 s
+    at the nominal speed, three times as long; an explicit timeout is kept."""
+    assert drive_timeout(ArenaGrid()) == 60.0
+    assert drive_timeout(ArenaGrid(3, 3)) == 60.0
+    assert drive_timeout(ArenaGrid(2, 2, 9.5, 5.9375)) == pytest.approx(60.0 * np.hypot(9.5, 5.9375) / np.hypot(3.2, 2))
+    assert drive_timeout(ArenaGrid(2, 2, 1.6, 1.0)) == 60.0  # never below the Robotarium's
+    policy = load_policy("sarsa-robotherd-n100-d10")
+    big = ArenaGrid(2, 2, 9.5, 5.9375)
+    assert Supervisor(policy, policy.task.initial_counts, grid=big).drive_timeout == pytest.approx(178.125)
+    fixed = SupervisorConfig(drive_timeout=30.0)
+    assert Supervisor(policy, policy.task.initial_counts, fixed, grid=big).drive_timeout == 30.0

@@ -12,7 +12,8 @@ One iteration ``k`` (design.md, "One herding iteration on the testbed"):
    (those that stay and those that arrive) on its spread slots for ``k`` (``ArenaGrid.layout``), shared by an
    optimal assignment (least sum of squared distances, so their paths do not cross);
 4. the robots drive to their goal slots (``Testbed.drive_to``: position controller, OSQP barrier certificate,
-   wheel saturation) until all have arrived and stopped, or ``drive_timeout`` passes.
+   wheel saturation) until all have arrived and stopped, or the drive timeout passes (60 s in the Robotarium's
+   arena, scaled by the diagonal in a bigger one: :func:`drive_timeout`).
 
 After every iteration the counts from the poses are compared with the cells the supervisor assigned; a robot that
 did not arrive, or a cell count that differs, is recorded in that iteration's record and in the summary, never
@@ -35,11 +36,12 @@ from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
 from robotherd.chain.task import HerdingTask, whole_at
 from robotherd.learning.policy import Policy
-from robotherd.testbed.arena import ArenaGrid
+from robotherd.testbed.arena import DEFAULT_SIZE, ArenaGrid
 from robotherd.testbed.barriers import BarrierConfig
 from robotherd.testbed.physics import CONTROL_PERIOD, DriveReport, Testbed
 
-__all__ = ["IterationRecord", "RunResult", "Status", "Supervisor", "SupervisorConfig", "optimal_assignment"]
+__all__ = ["ROBOTARIUM_DRIVE_TIMEOUT", "IterationRecord", "RunResult", "Status", "Supervisor", "SupervisorConfig",
+           "drive_timeout", "optimal_assignment"]
 
 
 @dataclass(frozen=True)
@@ -58,12 +60,26 @@ class SupervisorConfig:
     """None: the policy's stop rule (its exact target counts, or MSE below its mu); else stop when MSE < mu."""
     tv: float | None = None
     """None: as ``mu`` says; else stop when ``TV = 1/2 sum_v |S_v - T_v| <= tv`` (the rule that scales with M)."""
-    drive_timeout: float = 60.0
-    """Simulated seconds a drive to the goal slots may take before its robots are reported as not arrived."""
+    drive_timeout: float | None = None
+    """Simulated seconds a drive to the goal slots may take before its robots are reported as not arrived; None:
+    :func:`drive_timeout` of the arena (60 s in the Robotarium's)."""
     leader_move_time: float = 1.0
     """Simulated seconds the leader disc takes to glide to a neighbouring cell."""
     stay_hold_time: float = 0.5
     """Simulated seconds the red leader is shown on Stay before the robots are sent."""
+
+
+ROBOTARIUM_DRIVE_TIMEOUT = 60.0
+"""Simulated seconds a drive may take in the Robotarium's 3.2 x 2.0 m arena (its diagonal: 21 s at 0.18 m/s)."""
+
+
+def drive_timeout(grid: ArenaGrid) -> float:
+    """The default drive timeout of ``grid``'s arena, s: :data:`ROBOTARIUM_DRIVE_TIMEOUT` scaled by the arena's
+    diagonal over the Robotarium's (no less): the same time per metre a robot may have to cross. Fixed at 60 s, a
+    robot could not even cross the 9.5 x 5.94 m arena of 100 robots (11.2 m, 62 s at the nominal 0.18 m/s), and
+    two robots that untangled at 45 s of a drive were reported not arrived (seed 30)."""
+    diagonal, robotarium = np.hypot(grid.width, grid.height), np.hypot(*DEFAULT_SIZE)
+    return ROBOTARIUM_DRIVE_TIMEOUT * max(1.0, diagonal / robotarium)
 
 
 @dataclass
@@ -194,6 +210,7 @@ class Supervisor:
             self._goal["target"] = np.rint(self.task.target_fractions * n).astype(np.int64)
             policy.goal(self._goal["target"])  # a target the policy cannot express: ValueError naming it
         self.policy, self.config, self.grid = policy, config, grid
+        self.drive_timeout = drive_timeout(grid) if config.drive_timeout is None else config.drive_timeout
         self.rng = np.random.default_rng(config.seed)
         grid.check_fleet(n)  # ValueError naming the capacity if a cell cannot hold the whole fleet
         self._layouts: dict[tuple[int, int], np.ndarray] = {}
@@ -296,7 +313,7 @@ class Supervisor:
                 tb.set_leader_mode("stay")
                 self._hold(config.stay_hold_time, on_period)
                 self._repel()
-                report = tb.drive_to(self._goals(), config.drive_timeout,
+                report = tb.drive_to(self._goals(), self.drive_timeout,
                                      on_step=None if on_period is None else lambda t: on_period(t, self.status))
             else:
                 tb.set_leader_mode("move")
