@@ -24,9 +24,13 @@ the policy file records ``goal_conditioned`` and ``python -m robotherd.evaluate 
 N and target, PPO with action masks on the count chain in JAX; the optional extra ``neural``): it needs
 ``--target any``; ``--D`` is then the resolution of the targets drawn (``g / D``), ``--max-iterations`` the
 iterations per episode at most, ``--mix 3x3:10`` adds settings trained on by the same network, and ``--envs``,
-``--rollout``, ``--updates``, ``--hidden``, ``--rounds``, ``--learning-rate``, ``--entropy``, ``--shaping`` set the learner
-(:class:`robotherd.learning.neural.ppo.PPOConfig`). ``--curve FILE.csv`` (``--plot``: FILE.png) writes its
-learning curve. SIGINT or SIGTERM writes the network trained so far as ``x.checkpoint.npz`` (no ``--resume``).
+``--rollout``, ``--updates``, ``--epochs``, ``--minibatches``, ``--hidden``, ``--rounds``, ``--learning-rate``,
+``--gamma``, ``--entropy``, ``--shaping``, ``--near-starts`` set the learner
+(:class:`robotherd.learning.neural.config.PPOConfig`). ``--curve FILE.csv`` (``--plot``: FILE.png) writes its
+learning curve. SIGINT or SIGTERM stops it between two calls and writes the run so far (parameters, Adam's
+state, the episodes, the key, the updates done: :mod:`robotherd.learning.neural.checkpoint`) as
+``x.checkpoint.npz``; ``--resume``, ``--fresh`` and the lock are as below, and a resumed run ends with the network
+of a run through.
 
 ``--model meanfield`` trains on the deterministic mean-field model instead of the DTMC (the policy file records
 ``model`` in its training settings); the policy is still for the count-based chain and evaluates on it.
@@ -125,7 +129,8 @@ def _parser() -> cli.ArgumentParser:
     p.add_argument("--alpha", type=cli.probability, help=f"learning rate (of the first episode) {_both('alpha')}")
     p.add_argument("--alpha-decay", choices=DECAYS, help=f"decay of alpha to --alpha-min {_both('alpha_decay')}")
     p.add_argument("--alpha-min", type=cli.probability, help=f"alpha of the last episode {_both('alpha_min')}")
-    p.add_argument("--gamma", type=cli.probability, help=f"discount factor {_both('gamma')}")
+    p.add_argument("--gamma", type=cli.probability,
+                   help=f"discount factor {_both('gamma')[:-1]}, --algo ppo: {PPOConfig.gamma})")
     p.add_argument("--epsilon", type=cli.probability,
                    help=f"exploration probability (of the first episode, when decaying) {_both('epsilon')}")
     p.add_argument("--epsilon-decay", choices=DECAYS,
@@ -175,6 +180,8 @@ def _parser() -> cli.ArgumentParser:
     net.add_argument("--envs", type=cli.positive_int, default=ppo.envs, help="episodes stepped in parallel")
     net.add_argument("--rollout", type=cli.positive_int, default=ppo.rollout, help="steps per episode per update")
     net.add_argument("--updates", type=cli.positive_int, default=ppo.updates, help="PPO updates in all")
+    net.add_argument("--epochs", type=cli.positive_int, default=ppo.epochs, help="passes over an update's samples")
+    net.add_argument("--minibatches", type=cli.positive_int, default=ppo.minibatches, help="minibatches per pass")
     net.add_argument("--hidden", type=cli.positive_int, default=NetworkConfig.hidden, help="hidden width H")
     net.add_argument("--rounds", type=cli.positive_int, default=NetworkConfig.rounds,
                      help="rounds of message passing")
@@ -184,6 +191,9 @@ def _parser() -> cli.ArgumentParser:
     net.add_argument("--shaping", type=cli.probability, default=ppo.shaping,
                      help="k in [0, 1] of the potential -k TV the reward is shaped by (0: none; shaping keeps the "
                           "optimal policies)")
+    net.add_argument("--near-starts", type=cli.probability, default=ppo.near_starts,
+                     help="share of the episodes started near their target (each robot of the target's counts moved "
+                          "to a random cell with probability up to 0.25), beside the uniform starts")
     return p
 
 
@@ -208,14 +218,20 @@ def _target(text: str) -> list[float] | str:
         raise argparse.ArgumentTypeError(f"{error}, nor 'any'") from None
 
 
+def _refuse_beside_checkpoint(args: argparse.Namespace, checkpoint: Path) -> None:
+    """A run beside a stopped one's checkpoint needs --resume or --fresh (module docstring)."""
+    if not args.resume and not args.fresh and checkpoint.exists():
+        raise ValueError(f"{str(checkpoint)!r} holds a stopped run of --out {str(args.out)!r}: continue it with "
+                         f"--resume, or start afresh and replace it with --fresh")
+
+
 def _main_network(args) -> int:
     """``--algo ppo``: train a network leader (module docstring)."""
     from robotherd.learning.neural import train as neural  # the neural extra: imports jax and optax
 
-    given = [name for name in _TUNABLE if name != "max_iterations" and getattr(args, name) is not None]
-    if given or args.resume or args.model != "dtmc" or args.recipe != "paper":
-        what = f"--{given[0].replace('_', '-')}" if given else "--resume" if args.resume else \
-            "--model" if args.model != "dtmc" else "--recipe"
+    given = [name for name in _TUNABLE if name not in ("max_iterations", "gamma") and getattr(args, name) is not None]
+    if given or args.model != "dtmc" or args.recipe != "paper":
+        what = f"--{given[0].replace('_', '-')}" if given else "--model" if args.model != "dtmc" else "--recipe"
         raise ValueError(f"{what} is for the tabular algorithms; --algo ppo takes the network options")
     if args.target != "any":
         raise ValueError("--algo ppo trains one network for any target: give --target any")
@@ -227,36 +243,56 @@ def _main_network(args) -> int:
     task = HerdingTask(graph, args.beta, args.agents, tuple(initial), default_target(m, args.agents), args.D,
                        args.mu, args.exact, args.tv)
     settings = [neural.Setting(graph, (args.agents,))] + [neural.Setting(grid(*shape), (n,)) for shape, n in args.mix]
-    config = PPOConfig(envs=args.envs, rollout=args.rollout, updates=args.updates, learning_rate=args.learning_rate,
-                       entropy=args.entropy, shaping=args.shaping, seed=args.seed)
+    config = PPOConfig(envs=args.envs, rollout=args.rollout, updates=args.updates, epochs=args.epochs,
+                       minibatches=args.minibatches, learning_rate=args.learning_rate,
+                       gamma=PPOConfig.gamma if args.gamma is None else args.gamma, entropy=args.entropy,
+                       shaping=args.shaping, near_starts=args.near_starts, seed=args.seed)
     network_config = NetworkConfig(args.hidden, args.rounds)
     files.check_output(args.out, "--out", (".npz",))
     if args.curve is not None:
         files.check_output(args.curve, "--curve", (".csv",))
     elif args.plot:
         raise ValueError("--plot draws the learning curve: give --curve FILE.csv too")
-    with cli.deferred_interrupts() as received, cli.progress(config.updates, "update", "ppo", args.quiet) as bar:
+    checkpoint = checkpoint_path(args.out)
+    files.check_output(checkpoint, "the checkpoint of --out", (".npz",))
+    with files.exclusive(args.out, "--out"):  # held to the end: no other run writes or removes OUT's files
+        _refuse_beside_checkpoint(args, checkpoint)
+        # a refused setting or checkpoint exits here, before the bar shows
+        training = neural.start_training(task, settings, network_config, config, args.max_iterations or MAX_STEPS,
+                                         checkpoint if args.resume else None)
+        return _train_network(args, training, checkpoint)
+
+
+def _train_network(args: argparse.Namespace, training, checkpoint: Path) -> int:
+    """The run of :func:`_main_network` once its options are checked, its start made and ``--out`` held."""
+    from robotherd.learning.neural import train as neural  # the neural extra: imports jax and optax
+
+    task, config = training.task, training.config
+    per_call = min(config.updates_per_call, config.updates)
+    with cli.deferred_interrupts() as received, cli.progress(config.updates, "update", "ppo", args.quiet,
+                                                             training.state.calls * per_call) as bar:
         def progress(done: int, point) -> bool:
             bar.set_postfix_str(f"episodes {point.mean_length:.1f} long, {100 * point.success_rate:.1f}% reached, "
                                 f"{point.steps / point.seconds / 1e3:.1f} k steps/s", refresh=False)
             bar.update(done - bar.n)
             return received() is not None
 
-        network, result = neural.train_network(task, settings, network_config, config,
-                                               args.max_iterations or MAX_STEPS, progress)
+        network, result = training.run(progress)
         bar.close()
     if not result.finished:
-        kept = files.write_kept(checkpoint_path(args.out), lambda path: save_network(path, network), "the network")
-        print(f"{PROG}: {signal.Signals(received()).name}: stopped after {result.steps} steps; the network so far is "
-              f"{kept} (no --resume for ppo)", file=sys.stderr)
+        kept = files.write_kept(checkpoint, training.save_checkpoint, "the checkpoint")
+        print(f"{PROG}: {signal.Signals(received()).name}: stopped after update {training.state.calls * per_call}/"
+              f"{config.updates}; checkpoint {kept}; rerun with --resume to continue", file=sys.stderr)
         return cli.interrupt_status(received())
     files.write_kept(args.out, lambda path: save_network(path, network), "the network")
+    if args.resume or args.fresh:  # the checkpoint it continued or replaced: no other run's (the lock)
+        checkpoint.unlink(missing_ok=True)
     if args.curve is not None:
         files.atomic_write(args.curve, neural.curve_csv(result.curve))
         if args.plot:
             end = "exact targets" if task.exact else f"TV <= {task.tv:g}" if task.tv is not None else \
                 f"MSE < {task.mu:g}"
-            shapes = ", ".join(f"{s.graph.shape[0]}x{s.graph.shape[1]} N={s.n_agents[0]}" for s in settings)
+            shapes = ", ".join(f"{s.graph.shape[0]}x{s.graph.shape[1]} N={s.n_agents[0]}" for s in training.settings)
             title = f"ppo, {shapes}, beta={task.beta}, {end}, targets g/{task.D}; {config.envs} episodes in parallel"
             ended = [p for p in result.curve if p.mean_length > 0]  # a call in which no episode ended has no length
             figure = plot_png(([p.steps for p in ended], [p.mean_length for p in ended]),
@@ -308,9 +344,7 @@ def _train(args: argparse.Namespace, task: HerdingTask, config, goals: bool) -> 
     """The run of :func:`main` once its options are checked and ``--out`` is held."""
     trainer = train_goals if goals else train
     checkpoint = checkpoint_path(args.out)
-    if not args.resume and not args.fresh and checkpoint.exists():
-        raise ValueError(f"{str(checkpoint)!r} holds a stopped run of --out {str(args.out)!r}: continue it with "
-                         f"--resume, or start afresh and replace it with --fresh")
+    _refuse_beside_checkpoint(args, checkpoint)
     # the table is checked against its size limit and made before the progress bar shows
     if args.resume:
         state = load_checkpoint(checkpoint, task, config, goals)

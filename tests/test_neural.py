@@ -2,6 +2,8 @@
 
 import json
 import math
+import re
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +20,7 @@ from robotherd.learning.neural.config import PPOConfig
 from robotherd.learning.neural.env_jax import EnvSpec, EnvState, JaxChain
 from robotherd.learning.neural.files import load_network, save_network
 from robotherd.learning.neural.network import NetworkConfig
-from robotherd.learning.neural.train import Setting, train_network
+from robotherd.learning.neural.train import Setting, start_training, train_network
 from robotherd.learning.policy import NeuralPolicy, Policy, load_policy
 from robotherd.chain.swarm import step_batch
 from robotherd.learning.tabular.index import table_shape
@@ -153,6 +155,58 @@ def test_same_seed_same_network(trained):
     assert not np.array_equal(other.params["round_w1"], network.params["round_w1"])
 
 
+def test_a_stopped_and_resumed_run_ends_with_the_network_of_a_run_through(trained, tmp_path):
+    """Stopped after its first call (of 3), written, read back into a fresh run and trained on: the same
+    parameters bit for bit and the same curve's steps; a checkpoint is read only by the run that made it."""
+    network, result = trained
+    settings = [Setting(grid(2, 2), (10,))]
+    first = start_training(_task(), settings, NetworkConfig(16, 2), SHORT, 200)
+    stopped, _ = first.run(lambda done, point: True)
+    assert not stopped.metadata["training"]["finished"] and first.state.calls == 1
+    first.save_checkpoint(tmp_path / "run.checkpoint.npz")
+    resumed = start_training(_task(), settings, NetworkConfig(16, 2), SHORT, 200, tmp_path / "run.checkpoint.npz")
+    assert resumed.state.calls == 1
+    again, again_result = resumed.run()
+    assert again_result.finished and again_result.steps == result.steps
+    assert all(np.array_equal(again.params[k], v) for k, v in network.params.items())
+    assert [p.steps for p in again_result.curve] == [p.steps for p in result.curve]
+    other = PPOConfig(**(SHORT.to_dict() | {"learning_rate": 2e-3}))
+    with pytest.raises(ValueError, match="learning_rate=0.001, not 0.002; resume with the same options"):
+        start_training(_task(), settings, NetworkConfig(16, 2), other, 200, tmp_path / "run.checkpoint.npz")
+    with pytest.raises(ValueError, match="shape"):
+        start_training(_task(), settings, NetworkConfig(8, 2), SHORT, 200, tmp_path / "run.checkpoint.npz")
+    with pytest.raises(ValueError, match="does not exist; nothing to resume"):
+        start_training(_task(), settings, NetworkConfig(16, 2), SHORT, 200, tmp_path / "none.checkpoint.npz")
+
+
+@pytest.mark.parametrize("rows, cols, n, levels", [(2, 2, 100, 10), (3, 3, 10, 10), (2, 3, 7, 4)])
+def test_near_starts_lie_around_the_goal(rows, cols, n, levels):
+    """Unspread, a near start is the goal's counts N g / G rounded (exact where G divides N), and a share
+    near_starts of the starts are near ones; spread, robots leave the goal for every vertex, a few at a time."""
+    g = grid(rows, cols)
+    exact = n % levels == 0
+
+    def starts(near_starts, near_spread, seed):
+        chain = JaxChain(EnvSpec(g, 0.1, (n,), exact, 0.0025, levels, 100, near_starts, near_spread))
+        states = jax.jit(chain.reset_batch, static_argnums=1)(jax.random.key(seed), 4000)
+        counts, goal = np.asarray(states.counts), np.asarray(states.goal)
+        assert np.all(counts.sum(axis=1) == n) and np.all(counts >= 0)
+        return counts, n * goal / levels
+
+    counts, wanted = starts(0.5, 0.0, 2)
+    at_goal = np.all(np.abs(counts - wanted) < 1, axis=1)
+    assert abs(at_goal.mean() - 0.5) < 4 * math.sqrt(0.25 / 4000) + 0.01, at_goal.mean()  # uniform: < 1 in 700
+    if exact:
+        assert np.array_equal(counts[at_goal], wanted[at_goal])
+    uniform_off = (np.abs(counts - wanted).sum(axis=1) / 2)[~at_goal].mean()  # robots out of place
+    counts, wanted = starts(1.0, 0.25, 3)
+    off = np.abs(counts - wanted).sum(axis=1) / 2
+    assert 0 < off.mean() < 0.4 * uniform_off and off.max() >= 2, (off.mean(), uniform_off)
+    assert np.all(np.any(counts > wanted + 0.5, axis=0))  # robots moved to every vertex
+    with pytest.raises(ValueError, match="near_starts is 1.5; it must be in"):
+        EnvSpec(g, 0.1, (n,), exact, 0.0025, levels, 100, near_starts=1.5)
+
+
 def _random_leader(task):
     """The uniformly random leader among A_v (less Stay in an empty cell), as a table of ties."""
     return Policy(np.zeros(table_shape(task)), task, {"training": {"mask_noops": True}}, mask_noops=True)
@@ -194,6 +248,38 @@ def test_exact_evaluation_agrees_with_the_network_acting(trained):
         live &= ~task.terminal_mask(counts)
     error = lengths.std() / math.sqrt(runs)
     assert abs(lengths.mean() - exact.mean) < 4 * error + 1e-9, (lengths.mean(), exact.mean, error)
+
+
+def test_train_ppo_stopped_by_a_signal_resumes_to_the_network_of_a_run_through(tmp_path):
+    """SIGINT during train --algo ppo writes the checkpoint (exit 130); the same command beside it is refused
+    without --resume (exit 2); with --resume it ends with the run-through's network and removes the checkpoint."""
+    args = [sys.executable, "-m", "robotherd.train", "--algo", "ppo", "--agents", "10", "--exact", "--target", "any",
+            "--envs", "16", "--rollout", "8", "--updates", "40", "--hidden", "8", "--near-starts", "0.3",
+            "--gamma", "0.98", "--seed", "5"]
+    through = subprocess.run(args + ["--out", str(tmp_path / "through.npz"), "--quiet"], capture_output=True,
+                             text=True, cwd=ROOT, timeout=600)
+    assert through.returncode == 0, through.stderr
+    out, checkpoint = tmp_path / "part.npz", tmp_path / "part.checkpoint.npz"
+    proc = subprocess.Popen(args + ["--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT)
+    seen = ""
+    while "update" not in seen and proc.poll() is None:  # the bar's first line: training has started
+        seen += proc.stderr.read(1)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 130, stderr[-500:]
+    stopped = re.search(r"SIGINT: stopped after update (\d+)/40; checkpoint (.*); rerun with --resume", stderr)
+    assert stopped and int(stopped.group(1)) < 40 and "Traceback" not in stderr, stderr[-500:]
+    assert checkpoint.is_file() and not out.exists()
+    refused = subprocess.run(args + ["--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert refused.returncode == 2 and "holds a stopped run" in refused.stderr and "--resume" in refused.stderr
+    done = subprocess.run(args + ["--out", str(out), "--resume", "--quiet"], capture_output=True, text=True,
+                          cwd=ROOT, timeout=600)
+    assert done.returncode == 0, done.stderr
+    resumed, whole = load_network(out), load_network(tmp_path / "through.npz")
+    assert all(np.array_equal(resumed.params[k], v) for k, v in whole.params.items())
+    assert resumed.metadata["training"]["steps"] == whole.metadata["training"]["steps"] == 40 * 16 * 8
+    assert not checkpoint.exists()
 
 
 def test_the_commands_train_evaluate_and_run_a_network(tmp_path):

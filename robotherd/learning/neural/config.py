@@ -32,6 +32,8 @@ class PPOConfig:
         value_coef: c_v, the value loss weight.
         max_grad_norm: global gradient norm clip.
         shaping: k of the potential ``-k TV`` the reward is shaped by (0: none).
+        near_starts: the share of episodes started near their goal
+            (:attr:`robotherd.learning.neural.env_jax.EnvSpec.near_starts`; 0: all uniform).
         updates_per_call: updates compiled into one call (progress is reported between calls).
         seed: the seed of the run's ``jax.random`` key.
     """
@@ -49,6 +51,7 @@ class PPOConfig:
     value_coef: float = 0.5
     max_grad_norm: float = 0.5
     shaping: float = 0.0
+    near_starts: float = 0.0
     updates_per_call: int = 5
     seed: int = 0
 

@@ -20,7 +20,12 @@ terminated      after the step, exact target: ``n = N g / G``; with a ``tv``: ``
 truncated       after ``max_steps`` iterations
 start           N uniform among ``n_agents``; the counts uniform over the compositions of N (stars and bars: the
                 ``M - 1`` bars at the smallest of ``N + M - 1`` uniforms); the goal uniform over the compositions of
-                G; the leader uniform over the vertices
+                G; the leader uniform over the vertices. With ``near_starts = p > 0``, with probability p the counts
+                are instead near the goal: robot ``r = 0..N-1`` is placed at the goal's vertex ``v`` with
+                ``N c_{v-1} <= (r + 1/2) G < N c_v`` (``c`` the cumulative goal; the goal's counts ``N g / G`` when
+                G divides N), then each robot moves with probability ``q ~ U[0, near_spread]`` to a vertex uniform
+                over all M (the uniform starts rarely come within a few robots of the goal, where one wasted move
+                is a large share of the optimum's few iterations)
 autoreset       same-step: a step that terminates or truncates returns the next episode's start state (the flags
                 say that it ended), as purejaxrl's and Gymnasium's ``next_step`` mode
 ==============  =====================================================================================================
@@ -63,6 +68,8 @@ class EnvSpec:
         target_levels: G, the targets are the compositions of G divided by G.
         max_steps: iterations per episode at most.
         tv: the total-variation threshold, in (0, 1) (None: no TV rule).
+        near_starts: p, the share of episodes started near their goal (module docstring; 0: none).
+        near_spread: the largest probability ``q`` of a robot being moved away from the goal in a near start.
     """
 
     graph: Graph
@@ -73,6 +80,8 @@ class EnvSpec:
     target_levels: int
     max_steps: int
     tv: float | None = None
+    near_starts: float = 0.0
+    near_spread: float = 0.25
 
     def __post_init__(self) -> None:
         if self.tv is not None:
@@ -80,6 +89,9 @@ class EnvSpec:
                 raise ValueError(f"tv is {self.tv!r}; it must be a number in (0, 1) (a total variation)")
             if self.exact:
                 raise ValueError(f"tv={self.tv!r} and exact=True are two terminal rules; give one of them")
+        for name in ("near_starts", "near_spread"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} is {getattr(self, name)!r}; it must be in [0, 1]")
         if not self.n_agents or any(isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1
                                     for n in self.n_agents):
             raise ValueError(f"n_agents is {self.n_agents!r}; it must be one or more integers >= 1")
@@ -146,6 +158,19 @@ class JaxChain:
         edges = jnp.concatenate([jnp.array([-1]), bars, jnp.array([total + m - 1])])
         return (jnp.diff(edges) - 1).astype(jnp.int32)
 
+    def _near(self, key, n, goal):
+        """Counts of ``n`` robots near ``goal`` (the module docstring's near start)."""
+        k_spread, k_moved, k_to = jax.random.split(key, 3)
+        m = self.n_vertices
+        robot = jnp.arange(self._n_max)
+        cumulative = jnp.cumsum(goal)
+        at = jnp.sum(2 * n * cumulative[None, :] <= (2 * robot[:, None] + 1) * self.spec.target_levels, axis=1)
+        spread = jax.random.uniform(k_spread) * self.spec.near_spread
+        moved = jax.random.uniform(k_moved, (self._n_max,)) < spread
+        vertex = jnp.where(moved, jax.random.randint(k_to, (self._n_max,), 0, m), at)
+        placed = (vertex[:, None] == jnp.arange(m)[None, :]) & (robot < n)[:, None]
+        return placed.sum(axis=0).astype(jnp.int32)
+
     def reset(self, key) -> EnvState:
         """A fresh episode's start (one episode; :func:`jax.vmap` it for a batch)."""
         k_n, k_counts, k_goal, k_leader = jax.random.split(key, 4)
@@ -153,6 +178,10 @@ class JaxChain:
         counts = self._composition(k_counts, n, self._n_max)
         goal = self._composition(k_goal, self.spec.target_levels, self.spec.target_levels)
         leader = jax.random.randint(k_leader, (), 0, self.n_vertices).astype(jnp.int32)
+        if self.spec.near_starts > 0:  # its own keys: without near starts the draws are those of before
+            k_which, k_near = jax.random.split(jax.random.fold_in(key, 1))
+            near = jax.random.uniform(k_which) < self.spec.near_starts
+            counts = jnp.where(near, self._near(k_near, n, goal), counts)
         return EnvState(counts, leader, goal, n, jnp.int32(0))
 
     def _binomial(self, key, n, k, vertex):

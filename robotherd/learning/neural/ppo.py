@@ -27,13 +27,17 @@ The learning rate falls linearly to 0 over the run. ``updates_per_call`` updates
 the parameters: the calls go round them in turn, each with its own episodes.
 
 Every random draw comes from one ``jax.random`` key made from the seed, split per update, step and episode: the
-same seed gives the same network on the same device and JAX version.
+same seed gives the same network on the same device and JAX version. A run stopped between calls returns its
+:class:`PPOState` (the parameters, Adam's state, every chain's episodes, the key, the calls done, the curve so far);
+handed back to :func:`train_ppo`, the run goes on from there and ends with the network of a run through
+(:mod:`.checkpoint` writes and reads it).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
@@ -41,10 +45,33 @@ import numpy as np
 import optax
 
 from robotherd.learning.neural.config import PPOConfig, TrainPoint, TrainResult
-from robotherd.learning.neural.env_jax import JaxChain
+from robotherd.learning.neural.env_jax import EnvState, JaxChain
 from robotherd.learning.neural.network import NetworkConfig, apply, init_params, observe
 
-__all__ = ["train_ppo"]
+__all__ = ["PPOState", "new_state", "train_ppo"]
+
+
+@dataclass
+class PPOState:
+    """A run between two calls: all that the calls after it read.
+
+    Attributes:
+        params: the parameters (JAX arrays).
+        opt_state: the optimizer's state (Adam's moments and step counts).
+        states: every chain's episodes (:class:`EnvState`), in the order of the chains.
+        key: the run's ``jax.random`` key.
+        calls: the calls done (each ``updates_per_call`` updates).
+        curve: the learning curve so far.
+        seconds: wall seconds spent training so far.
+    """
+
+    params: dict
+    opt_state: object
+    states: list[EnvState]
+    key: jax.Array
+    calls: int = 0
+    curve: list[TrainPoint] = field(default_factory=list)
+    seconds: float = 0.0
 
 
 def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfig, optimizer):
@@ -126,62 +153,94 @@ def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfi
 
         (params, opt_state), _ = jax.lax.scan(epoch, (params, opt_state), jax.random.split(k_shuffle, config.epochs))
         ended = (terminated | truncated).sum()
-        metrics = (jnp.where(terminated | truncated, length, 0).sum() / jnp.maximum(ended, 1), terminated.sum() / jnp.maximum(ended, 1),
+        per_episode = jnp.maximum(ended, 1)
+        metrics = (jnp.where(terminated | truncated, length, 0).sum() / per_episode, terminated.sum() / per_episode,
                    ended)
         return (params, opt_state, state, key), metrics
 
     return update
 
 
-def train_ppo(chains: Sequence[JaxChain], network: NetworkConfig, config: PPOConfig,
-              progress: Callable[[int, TrainPoint], bool] | None = None) -> TrainResult:
-    """Train the network by PPO on ``chains`` (module docstring), the calls going round the chains in turn.
+def _optimizer(config: PPOConfig):
+    """Adam with the gradient norm clipped and the step size falling linearly to 0 over the run's Adam steps."""
+    steps = config.updates * config.epochs * config.minibatches
+    schedule = optax.linear_schedule(config.learning_rate, 0.0, steps)
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(schedule, eps=1e-5))
 
-    ``progress(updates_done, point)`` is called after every call; when it returns True the run stops there
-    (``finished`` False).
+
+def _calls(config: PPOConfig) -> tuple[int, int]:
+    """``(calls, updates per call)`` of a run.
 
     Raises:
-        ValueError: settings that cannot run (a batch that the minibatches do not divide, no chains).
+        ValueError: settings that cannot run (a batch that the minibatches do not divide, updates that the calls
+            do not divide).
     """
-    if not chains:
-        raise ValueError("train_ppo needs at least one chain")
     if (config.envs * config.rollout) % config.minibatches:
         raise ValueError(f"envs x rollout = {config.envs * config.rollout} is not a multiple of minibatches="
                          f"{config.minibatches}")
     per_call = min(config.updates_per_call, config.updates)
     if config.updates % per_call:
         raise ValueError(f"updates={config.updates} is not a multiple of updates_per_call={per_call}")
-    calls = config.updates // per_call
-    steps_per_update = config.epochs * config.minibatches
-    schedule = optax.linear_schedule(config.learning_rate, 0.0, calls * per_call * steps_per_update)
-    optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(schedule, eps=1e-5))
+    return config.updates // per_call, per_call
+
+
+def new_state(chains: Sequence[JaxChain], network: NetworkConfig, config: PPOConfig) -> PPOState:
+    """A run's start: fresh parameters, Adam's zero state and every chain's first episodes, from ``config.seed``."""
+    _calls(config)
     key = jax.random.key(config.seed)
     key, k_init = jax.random.split(key)
     params = init_params(k_init, network)
-    opt_state = optimizer.init(params)
     states = []
     for chain in chains:
         key, k_reset = jax.random.split(key)
         states.append(chain.reset_batch(k_reset, config.envs))
+    return PPOState(params, _optimizer(config).init(params), states, key)
+
+
+def train_ppo(chains: Sequence[JaxChain], network: NetworkConfig, config: PPOConfig,
+              progress: Callable[[int, TrainPoint], bool] | None = None,
+              state: PPOState | None = None) -> tuple[TrainResult, PPOState]:
+    """Train the network by PPO on ``chains`` (module docstring), the calls going round the chains in turn, from
+    ``state`` (a stopped run of the same chains, network and config; None: :func:`new_state`).
+
+    ``progress(updates_done, point)`` is called after every call; when it returns True the run stops there
+    (``finished`` False). Returns the result (the parameters as numpy, the whole curve, the seconds of all the
+    run's parts) and the state it ended in.
+
+    Raises:
+        ValueError: settings that cannot run (a batch that the minibatches do not divide, no chains, a state of
+            other chains).
+    """
+    if not chains:
+        raise ValueError("train_ppo needs at least one chain")
+    calls, per_call = _calls(config)
+    if state is None:
+        state = new_state(chains, network, config)
+    if len(state.states) != len(chains):
+        raise ValueError(f"the state has the episodes of {len(state.states)} chains; this run has {len(chains)}")
+    optimizer = _optimizer(config)
     runs = [jax.jit(lambda runner, f=_rollout_and_learn(chain, network, config, optimizer):
                     jax.lax.scan(f, runner, None, length=per_call)) for chain in chains]
-    result = TrainResult(params={})
-    start = time.perf_counter()
-    steps = 0
-    for call in range(calls):
+    params, opt_state, states, key = state.params, state.opt_state, list(state.states), state.key
+    curve = list(state.curve)
+    start = time.perf_counter() - state.seconds
+    finished = True
+    call = state.calls
+    while call < calls:
         c = call % len(chains)
         key, k_call = jax.random.split(key)
         (params, opt_state, states[c], _), (lengths, success, ended) = runs[c]((params, opt_state, states[c], k_call))
+        call += 1
         ended = np.asarray(ended, dtype=np.float64)
         total = max(ended.sum(), 1.0)
-        steps += per_call * config.envs * config.rollout
-        point = TrainPoint(steps, time.perf_counter() - start, float((np.asarray(lengths) * ended).sum() / total),
+        point = TrainPoint(call * per_call * config.envs * config.rollout, time.perf_counter() - start,
+                           float((np.asarray(lengths) * ended).sum() / total),
                            float((np.asarray(success) * ended).sum() / total))
-        result.curve.append(point)
-        if progress is not None and progress((call + 1) * per_call, point):
-            result.finished = call + 1 == calls
+        curve.append(point)
+        if progress is not None and progress(call * per_call, point) and call < calls:
+            finished = False
             break
-    result.params = {name: np.asarray(value, dtype=np.float32) for name, value in params.items()}
-    result.seconds = time.perf_counter() - start
-    result.steps = steps
-    return result
+    seconds = time.perf_counter() - start
+    result = TrainResult({name: np.asarray(value, dtype=np.float32) for name, value in params.items()}, curve,
+                         finished, seconds, call * per_call * config.envs * config.rollout)
+    return result, PPOState(params, opt_state, states, key, call, curve, seconds)
