@@ -187,7 +187,8 @@ def test_near_starts_lie_around_the_goal(rows, cols, n, levels):
     exact = n % levels == 0
 
     def starts(near_starts, near_spread, seed):
-        chain = JaxChain(EnvSpec(g, 0.1, (n,), exact, 0.0025, levels, 100, near_starts, near_spread))
+        chain = JaxChain(EnvSpec(g, 0.1, (n,), exact, 0.0025, levels, 100, near_starts=near_starts,
+                                 near_spread=near_spread))
         states = jax.jit(chain.reset_batch, static_argnums=1)(jax.random.key(seed), 4000)
         counts, goal = np.asarray(states.counts), np.asarray(states.goal)
         assert np.all(counts.sum(axis=1) == n) and np.all(counts >= 0)
