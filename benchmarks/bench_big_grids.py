@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from bench_heuristic import pairs
+from bench_heuristic import add_setting_arguments, pairs
 from robotherd.judge.montecarlo import evaluate
 from robotherd.learning.heuristic import HeuristicLeader
 from robotherd.learning.neural.rollouts import network_rollouts
@@ -51,13 +51,7 @@ def _summary(iterations: list[np.ndarray]) -> tuple[float, float, int]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--networks", required=True, help="network names or paths, comma-separated")
-    parser.add_argument("--settings", default="4x4:20,6x6:100,8x8:1000")
-    parser.add_argument("--targets", type=int, default=3)
-    parser.add_argument("--runs", type=int, default=1000)
-    parser.add_argument("--tv", type=float, default=0.1)
-    parser.add_argument("--beta", type=float, default=0.1)
-    parser.add_argument("--max-iterations", type=int, default=20_000)
-    parser.add_argument("--seed", type=int, default=0)
+    add_setting_arguments(parser)
     parser.add_argument("--temperature", type=float, default=1.0,
                         help="the networks' actions: 0 greedy, tau > 0 sampled from softmax(logit / tau)")
     args = parser.parse_args()

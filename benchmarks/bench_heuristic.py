@@ -46,8 +46,8 @@ def pairs(rows: int, cols: int, n: int, count: int, tv: float, beta: float, seed
     return tasks
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_setting_arguments(parser: argparse.ArgumentParser) -> None:
+    """The settings and runs of the big-grid benchmarks (this one and ``bench_big_grids.py``)."""
     parser.add_argument("--settings", default="4x4:20,6x6:100,8x8:1000")
     parser.add_argument("--targets", type=int, default=3)
     parser.add_argument("--runs", type=int, default=1000)
@@ -55,6 +55,11 @@ def main() -> None:
     parser.add_argument("--beta", type=float, default=0.1)
     parser.add_argument("--max-iterations", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_setting_arguments(parser)
     args = parser.parse_args()
     for setting in args.settings.split(","):
         shape, n = setting.split(":")
