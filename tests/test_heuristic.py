@@ -14,7 +14,7 @@ from robotherd.chain.task import HerdingTask
 from robotherd.judge.exact import evaluate_exact, evaluate_starts
 from robotherd.judge.montecarlo import evaluate
 from robotherd.judge.optimum import CompositionSpace, solve, stay_transitions
-from robotherd.learning.heuristic import DEFAULT_RULE, RULES, HeuristicLeader, rounded_target, shortest_paths
+from robotherd.learning.heuristic import DEFAULT_RULE, RULES, HeuristicLeader, rounded_target
 
 
 def _targets(n, m, count, seed):
@@ -74,9 +74,9 @@ def test_rounded_target_and_paths():
     np.testing.assert_array_equal(rounded_target([0.1, 0.4, 0.4, 0.1], 10), [1, 4, 4, 1])
     np.testing.assert_array_equal(rounded_target([1 / 3, 1 / 3, 1 / 3], 10), [4, 3, 3])  # ties to the lowest
     np.testing.assert_array_equal(rounded_target([0.05, 0.15, 0.8], 10), [1, 1, 8])
-    dist, first = shortest_paths(grid(3, 3))
+    dist, first = grid(3, 3).shortest_paths
     assert dist[0, 8] == 4 and dist[8, 0] == 4 and first[0, 8] == 1 and first[4, 4] == 4  # Right first, Stay home
-    one_way = shortest_paths(from_adjacency([[0, 1], [1, 2], [0, 2]]))[0]
+    one_way = from_adjacency([[0, 1], [1, 2], [0, 2]]).shortest_paths[0]
     assert one_way[0, 2] == 2 and one_way[2, 0] == 1
 
 

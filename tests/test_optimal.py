@@ -17,7 +17,6 @@ from robotherd.judge.montecarlo import evaluate
 from robotherd.judge.optimum import (
     MAX_SOLVE_BYTES,
     CompositionSpace,
-    leader_distances,
     policy_table,
     solve,
     solve_bytes,
@@ -74,9 +73,9 @@ def test_dropped_mass_is_reported_and_tiny():
     assert np.all(transitions.dropped >= 0) and 0 < transitions.max_dropped < 1e-13
 
 
-def test_leader_distances_on_the_grid():
-    assert leader_distances(grid(2, 2)).tolist() == [[0, 1, 1, 2], [1, 0, 2, 1], [1, 2, 0, 1], [2, 1, 1, 0]]
-    assert leader_distances(grid(1, 3))[0].tolist() == [0, 1, 2]
+def test_shortest_paths_on_the_grid():
+    assert grid(2, 2).shortest_paths[0].tolist() == [[0, 1, 1, 2], [1, 0, 2, 1], [1, 2, 0, 1], [2, 1, 1, 0]]
+    assert grid(1, 3).shortest_paths[0][0].tolist() == [0, 1, 2]
 
 
 @pytest.mark.parametrize("beta", [0.1, 0.2])

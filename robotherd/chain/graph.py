@@ -113,6 +113,33 @@ class Graph:
         """Index of the Stay action (the last one)."""
         return self.n_actions - 1
 
+    @cached_property
+    def shortest_paths(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(dist, first)``, both ``(M, M)`` int64 and read-only: ``dist[l, v]`` the fewest moves taking the leader
+        from ``l`` to ``v`` and ``first[l, v]`` the lowest action that starts such a path (:attr:`stay` on the
+        diagonal), by breadth-first search from every vertex over the moves of ``A_v``. Every entry is finite: the
+        graph is strongly connected."""
+        m, stay = self.n_vertices, self.stay
+        dist = np.full((m, m), -1, dtype=np.int64)
+        first = np.full((m, m), stay, dtype=np.int64)
+        moves = [[(a, int(self.move[v, a])) for a in range(self.n_actions) if a != stay and self.move[v, a] != v]
+                 for v in range(m)]
+        for source in range(m):
+            dist[source, source] = 0
+            frontier = [source]
+            while frontier:
+                nxt = []
+                for v in frontier:
+                    for a, u in moves[v]:
+                        if dist[source, u] < 0:
+                            dist[source, u] = dist[source, v] + 1
+                            first[source, u] = a if v == source else first[source, v]
+                            nxt.append(u)
+                frontier = nxt
+        dist.setflags(write=False)
+        first.setflags(write=False)
+        return dist, first
+
     @property
     def edges(self) -> tuple[tuple[int, int], ...]:
         """The edges ``(v, u)`` with ``u != v``, in vertex then neighbour order."""

@@ -15,7 +15,8 @@ Two facts make it fast:
 
 * **Moves change no counts**, so between two Stays the leader walks a shortest path. With
   ``W(n, v) = 1 + (P_v V(., v))(n)``, the value of staying at ``v``, the Bellman update is exactly
-  ``V(n, l) = min_v dist(l, v) + W(n, v)``, ``dist`` the leader's distance in moves (:func:`leader_distances`).
+  ``V(n, l) = min_v dist(l, v) + W(n, v)``, ``dist`` the leader's distance in moves
+  (:attr:`robotherd.chain.graph.Graph.shortest_paths`).
   One sweep is M sparse products and an ``(S, M, M)`` min, and it propagates a walk of any length at once.
 * **The multinomial is a product of binomials**: sending the followers at ``v`` to its neighbours ``u_1..u_K`` in
   turn, ``m_k ~ Bin(remaining, c_k)`` with ``c_k = beta_k / (1 - beta_1 - ... - beta_{k-1})``, gives
@@ -62,13 +63,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from robotherd.chain import compositions
-from robotherd.chain.graph import EdgeRates, Graph
+from robotherd.chain.graph import EdgeRates
 from robotherd.chain.sampling import binomial_pmf
 from robotherd.chain.task import HerdingTask
 from robotherd.learning.policy import save_policy
 from robotherd.learning.tabular.index import table_shape
 
-__all__ = ["CompositionSpace", "OptimalSolution", "StayTransitions", "check_solve_size", "leader_distances",
+__all__ = ["CompositionSpace", "OptimalSolution", "StayTransitions", "check_solve_size",
            "policy_table", "save_solution", "solve", "solve_bytes", "stay_transitions",
            "sweeps_at_least", "terminal_mask"]
 
@@ -219,25 +220,6 @@ def stay_transitions(
         factors.append(tuple(vertex_factors))
     dropped.setflags(write=False)
     return StayTransitions(space, tuple(factors), dropped, float(threshold))
-
-
-def leader_distances(graph: Graph) -> np.ndarray:
-    """``dist[l, v]``: the fewest moves taking the leader from ``l`` to ``v`` (breadth-first on ``graph.move``)."""
-    m = graph.n_vertices
-    moves = graph.move[:, : graph.stay]
-    dist = np.full((m, m), np.inf)
-    for start in range(m):
-        dist[start, start] = 0
-        frontier = [start]
-        while frontier:
-            nxt = []
-            for w in frontier:
-                for u in moves[w]:
-                    if dist[start, u] == np.inf:
-                        dist[start, u] = dist[start, w] + 1
-                        nxt.append(int(u))
-            frontier = nxt
-    return dist
 
 
 def terminal_mask(task: HerdingTask, space: CompositionSpace) -> np.ndarray:
@@ -403,7 +385,7 @@ def solve(
     space = CompositionSpace.build(task.n_agents, graph.n_vertices)
     transitions = stay_transitions(space, task.rates, threshold)
     terminal = terminal_mask(task, space)
-    dist = leader_distances(graph)
+    dist = graph.shortest_paths[0]
     m = graph.n_vertices
     live = ~terminal
     values = np.zeros((space.size, m))

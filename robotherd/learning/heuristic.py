@@ -69,7 +69,6 @@ import numba
 import numpy as np
 
 from robotherd.chain.compositions import all_compositions, count
-from robotherd.chain.graph import Graph
 from robotherd.chain.sampling import uniform_int
 from robotherd.chain.swarm import step_inplace
 from robotherd.chain.task import FRACTION_TOLERANCE, HerdingTask, check_fractions, counts_terminal, squared_error
@@ -77,7 +76,7 @@ from robotherd.learning.policy import Policy
 from robotherd.learning.tabular.index import table_shape
 
 __all__ = ["DEFAULT_RULE", "DEFAULT_TRAVEL_COST", "RULES", "HeuristicLeader", "heuristic_action", "rollouts",
-           "rounded_target", "shortest_paths"]
+           "rounded_target"]
 
 RULES = ("excess", "transport", "rate")
 """The gains a :class:`HeuristicLeader` ranks the cells by (module docstring)."""
@@ -86,30 +85,6 @@ DEFAULT_TRAVEL_COST = 2.0
 """``c``: one move is worth this share of the best cell's gain (module docstring: how it was chosen)."""
 MAX_TABLE_STATES = 4_000_000
 """The most states ``(n, l)`` :meth:`HeuristicLeader.table` tabulates (a ``(S+1) x M x A`` float64 table)."""
-
-
-def shortest_paths(graph: Graph) -> tuple[np.ndarray, np.ndarray]:
-    """``(dist, first)``: ``dist[l, v]`` the fewest moves from ``l`` to ``v`` and ``first[l, v]`` the lowest action
-    that starts such a path (``graph.stay`` on the diagonal), both ``(M, M)`` int64, by breadth-first search from
-    every vertex over the moves of ``A_v``."""
-    m, stay = graph.n_vertices, graph.stay
-    dist = np.full((m, m), -1, dtype=np.int64)
-    first = np.full((m, m), stay, dtype=np.int64)
-    moves = [[(a, int(graph.move[v, a])) for a in range(graph.n_actions)
-              if a != stay and graph.valid[v, a] and graph.move[v, a] != v] for v in range(m)]
-    for source in range(m):
-        dist[source, source] = 0
-        frontier = [source]
-        while frontier:
-            nxt = []
-            for v in frontier:
-                for a, u in moves[v]:
-                    if dist[source, u] < 0:
-                        dist[source, u] = dist[source, v] + 1
-                        first[source, u] = a if v == source else first[source, v]
-                        nxt.append(u)
-            frontier = nxt
-    return dist, first
 
 
 def rounded_target(target_fractions, n: int) -> np.ndarray:
@@ -128,8 +103,8 @@ def rounded_target(target_fractions, n: int) -> np.ndarray:
 @numba.njit(cache=True)
 def heuristic_action(counts, leader, r, dist, first, stay, neighbours, beta, travel_cost, rule):
     """The leader's action (module docstring) at ``counts`` (M,) int64 and ``leader``, towards the rounded target
-    ``r`` (M,) int64; ``dist, first`` from :func:`shortest_paths`, ``neighbours, beta`` the rates' ``(M, K)``
-    tables, ``rule`` the index of the rule in :data:`RULES`. Stay where no cell has excess (``n = r``)."""
+    ``r`` (M,) int64; ``dist, first`` from :attr:`robotherd.chain.graph.Graph.shortest_paths`, ``neighbours,
+    beta`` the rates' ``(M, K)`` tables, ``rule`` the index of the rule in :data:`RULES`. Stay where no cell has excess (``n = r``)."""
     transport = rule == 1
     if rule == 2:
         return _rate_action(counts, leader, r, dist, first, stay, beta, travel_cost)
@@ -261,7 +236,7 @@ class HeuristicLeader:
         task: the task it serves by default (graph, beta, N, start, target and terminal rule of the evaluations).
         rule: ``transport`` or ``excess`` (:data:`RULES`).
         travel_cost: ``c`` >= 0, one move's worth as a share of the best gain.
-        dist, first: :func:`shortest_paths` of the graph.
+        dist, first: :attr:`robotherd.chain.graph.Graph.shortest_paths` of the graph.
     """
 
     goal_conditioned = True
@@ -276,7 +251,7 @@ class HeuristicLeader:
                 not np.isfinite(travel_cost) or travel_cost < 0:
             raise ValueError(f"travel_cost is {travel_cost!r}; it must be a finite number >= 0")
         self.task, self.rule, self.travel_cost = task, rule, float(travel_cost)
-        self.dist, self.first = shortest_paths(task.graph)
+        self.dist, self.first = task.graph.shortest_paths
         self.metadata = {"algorithm": self.algorithm, "rule": rule, "travel_cost": self.travel_cost,
                          "task": task.to_dict()}
 
