@@ -225,11 +225,12 @@ def test_a_short_training_clearly_beats_a_random_leader(trained, start, target):
     assert mine.mean < 0.5 * chance.mean and mine.success_rate > chance.success_rate, (mine, chance)
 
 
-def test_exact_evaluation_agrees_with_the_network_acting(trained):
-    """The tabulated greedy leader's exact E[min(T, cap)] against the network itself acting (Network.logits, one
+@pytest.mark.parametrize("planned", [False, True], ids=["greedy", "planned"])
+def test_exact_evaluation_agrees_with_the_network_acting(trained, planned):
+    """The tabulated greedy leader's exact E[min(T, cap)] against the network itself acting (Network.actions, one
     batched forward pass per iteration) in 2000 runs of the numpy count core, on a grid it was not trained on
-    (3x3, N = 6)."""
-    network, _ = trained
+    (3x3, N = 6), its walks planned or not."""
+    network = trained[0].with_planning(planned)
     g = grid(3, 3)
     target = (0.0,) * 4 + (0.5,) + (0.0,) * 3 + (0.5,)
     task = HerdingTask(g, 0.1, 6, (1.0,) + (0.0,) * 8, target, 10, 0.0025, True)
@@ -242,7 +243,7 @@ def test_exact_evaluation_agrees_with_the_network_acting(trained):
     lengths = np.zeros(runs, dtype=np.int64)
     live = np.ones(runs, dtype=bool)
     for _ in range(cap):
-        actions = np.argmax(runner.logits(counts, leaders, np.broadcast_to(task.target_fractions, counts.shape)), 1)
+        actions = runner.actions(counts, leaders, np.broadcast_to(task.target_fractions, counts.shape))
         stepped, moved = step_batch(counts, leaders, actions, g, task.rates, rng)
         counts[live], leaders[live] = stepped[live], moved[live]
         lengths += live

@@ -35,6 +35,7 @@ from robotherd.chain.task import HerdingTask, task_from_dict
 from robotherd.files import NPZ_READ_ERRORS, atomic_savez
 from robotherd.learning.neural.network import (FEATURES, PARAMETERS, GraphArrays, NetworkConfig, apply,
                                                observe)
+from robotherd.learning.neural.walks import walk_actions
 
 __all__ = ["NETWORK_ALGORITHMS", "NETWORK_FORMAT", "Network", "load_network", "params_sha256", "save_network"]
 
@@ -71,6 +72,9 @@ class Network:
         task: the setting (graph, beta, N, terminal rule; D is the targets' resolution for the pairs).
         metadata: the file's metadata (or what :func:`save_network` will write).
         path: the file it came from, if any.
+        planned: whether the leader's walks of moves are planned (:mod:`robotherd.learning.neural.walks`: the
+            greedy network with its cycles of moves replaced by shortest walks to a cell where it Stays; the
+            default), or the greedy network as it is.
     """
 
     params: dict
@@ -78,13 +82,18 @@ class Network:
     task: HerdingTask
     metadata: dict
     path: Path | None = None
+    planned: bool = True
 
     def __post_init__(self) -> None:
         self._graph = GraphArrays.of(self.task.graph)
 
     def with_task(self, task: HerdingTask) -> Network:
         """The same network run in another setting (any graph, N, beta, terminal rule, target)."""
-        return Network(self.params, self.config, task, self.metadata, self.path)
+        return Network(self.params, self.config, task, self.metadata, self.path, self.planned)
+
+    def with_planning(self, planned: bool) -> Network:
+        """The same network with its walks planned or not (class docstring)."""
+        return Network(self.params, self.config, self.task, self.metadata, self.path, planned)
 
     def logits(self, counts: np.ndarray, leader: np.ndarray, target: np.ndarray) -> np.ndarray:
         """``(B, A)`` float32 masked logits at ``counts`` ``(B, M)``, ``leader`` ``(B,)``, ``target`` ``(B, M)``
@@ -100,7 +109,8 @@ class Network:
         """The epsilon-greedy action at ``counts`` (any total) and ``leader`` towards ``target`` (robot counts,
         whole, >= 0, positive sum: its fractions are what the network reads); returns ``(action, was_random)``,
         as :meth:`robotherd.policy.Policy.act`: with probability ``epsilon`` uniform over the available actions
-        (``rng`` needed), else the largest logit (the lowest action on a tie)."""
+        (``rng`` needed), else the largest logit (the lowest action on a tie), its walk planned if
+        :attr:`planned` (the network then runs at every vertex of these counts)."""
         if not (0 <= epsilon <= 1):
             raise ValueError(f"epsilon is {epsilon!r}; it must be in [0, 1]")
         if epsilon > 0 and rng is None:
@@ -111,16 +121,37 @@ class Network:
         counts = _robot_counts(counts, m, "counts")
         t = _robot_counts(target, m, "target")
         leader = self.task.check_leader(leader)
-        logits = self.logits(counts[None], np.array([leader]), (t / t.sum())[None])[0]
-        available = np.flatnonzero(logits > -1e8)
         if epsilon > 0 and rng.random() < epsilon:
+            logits = self.logits(counts[None], np.array([leader]), (t / t.sum())[None])[0]
+            available = np.flatnonzero(logits > -1e8)
             return int(available[int(rng.random() * available.size)]), True
-        return int(np.argmax(logits)), False
+        return int(self.actions(counts[None], np.array([leader]), (t / t.sum())[None])[0]), False
+
+    def actions(self, counts: np.ndarray, leader: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """``(B,)`` int64: the greedy leader's action at ``counts`` ``(B, M)``, ``leader`` ``(B,)``, ``target``
+        ``(B, M)`` fractions (:meth:`logits`), its walk planned if :attr:`planned` (the network then runs with the
+        leader at every vertex of each row's counts)."""
+        counts, leader = np.asarray(counts), np.asarray(leader)
+        if not self.planned:
+            return np.argmax(self.logits(counts, leader, target), axis=1)
+        b, m = counts.shape
+        everywhere = self.logits(np.repeat(counts, m, axis=0), np.tile(np.arange(m), b),
+                                 np.repeat(np.asarray(target), m, axis=0)).reshape(b, m, -1)
+        return self._actions(everywhere)[np.arange(b), leader]
+
+    def _actions(self, logits: np.ndarray) -> np.ndarray:
+        """``(B, M)``: the leader's action at each vertex of B count states from their ``(B, M, A)`` logits."""
+        if not self.planned:
+            return np.argmax(logits, axis=2)
+        dist = self.task.graph.shortest_paths[0]
+        return walk_actions(logits, self._graph.move, dist, self._graph.stay)
 
     def table(self, task: HerdingTask, index: LevelIndex) -> np.ndarray:
         """``(rows, M, A)`` float64: the logits at every row of ``index`` (the levels at D = N, i.e. the counts of
         ``task``'s N) and every leader towards ``task``'s target, the last row (levels outside the index) 0: a Q
-        table of the shape :func:`robotherd.tabular.table_shape` gives, whose greedy action is the network's."""
+        table of the shape :func:`robotherd.tabular.table_shape` gives, whose greedy action is the network's
+        (:meth:`act`'s: where a walk is planned, the planned action's entry is raised to 1 above the largest
+        logit, so that it is the one greedy action)."""
         m = task.n_vertices
         counts = index.levels()  # at D = N the levels are the counts
         out = np.zeros((counts.shape[0] + 1, m, task.graph.n_actions))
@@ -130,8 +161,12 @@ class Network:
             block = counts[first:first + _BATCH]
             rows = np.repeat(block, m, axis=0)
             leaders = np.tile(np.arange(m), block.shape[0])
-            logits = network.logits(rows, leaders, np.broadcast_to(target, rows.shape))
-            out[first:first + block.shape[0]] = logits.reshape(block.shape[0], m, -1)
+            logits = network.logits(rows, leaders, np.broadcast_to(target, rows.shape)).reshape(block.shape[0], m, -1)
+            if self.planned:
+                chosen = network._actions(logits)[:, :, None]
+                raised = logits.max(axis=2, keepdims=True) + 1
+                np.put_along_axis(logits, chosen, raised, axis=2)
+            out[first:first + block.shape[0]] = logits
         return out
 
 

@@ -35,6 +35,7 @@ from robotherd.chain.task import HerdingTask
 from robotherd.learning.neural.env_jax import EnvSpec, EnvState, JaxChain
 from robotherd.learning.neural.files import Network
 from robotherd.learning.neural.network import apply, observe
+from robotherd.learning.neural.walks import walk_actions
 
 __all__ = ["network_rollouts", "target_levels"]
 
@@ -59,17 +60,33 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: fl
     spec, graph = chain.spec, chain.graph
     m = chain.n_vertices
 
+    planned = network.planned and temperature == 0
+    dist = jnp.asarray(spec.graph.shortest_paths[0]) if planned else None
+
+    def greedy(state):
+        """The greedy action of every run, its walk planned if the network's is (the network then runs with the
+        leader at every vertex of each run's counts)."""
+        if not planned:
+            return jnp.argmax(policy_logits(state.counts, state.leader, chain.target(state), state.n_agents), axis=1)
+        b = state.leader.shape[0]
+        everywhere = policy_logits(jnp.repeat(state.counts, m, axis=0), jnp.tile(jnp.arange(m), b),
+                                   jnp.repeat(chain.target(state), m, axis=0), jnp.repeat(state.n_agents, m))
+        actions = walk_actions(everywhere.reshape(b, m, -1), graph.move, dist, graph.stay, jnp)
+        return jnp.take_along_axis(actions, state.leader[:, None], axis=1)[:, 0]
+
+    def policy_logits(counts, leader, target, n_agents):
+        x, mask = observe(counts, leader, target, n_agents, spec.exact, spec.mu, graph, jnp, spec.tv)
+        return apply(params, x, mask, leader, network.config, graph, jnp)[0]
+
     def one(carry, _):
         keys, state, done, ended, idle, iterations = carry
-        x, mask = observe(state.counts, state.leader, chain.target(state), state.n_agents, spec.exact, spec.mu,
-                          graph, jnp, spec.tv)
-        logits, _ = apply(params, x, mask, state.leader, network.config, graph, jnp)
         step_keys = jax.vmap(jax.random.fold_in)(keys, state.t + 1)
         if temperature > 0:
+            logits = policy_logits(state.counts, state.leader, chain.target(state), state.n_agents)
             action_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(step_keys, 1)
             action = jax.vmap(jax.random.categorical)(action_keys, logits / temperature)
         else:
-            action = jnp.argmax(logits, axis=1)
+            action = greedy(state)
         stepped, terminated = jax.vmap(chain.advance)(step_keys, state, action)
         state = jax.tree.map(lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (new.ndim - 1)), old, new),
                              stepped, state)
