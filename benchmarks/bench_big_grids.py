@@ -2,13 +2,14 @@
 
 Usage: .venv/bin/python benchmarks/bench_big_grids.py --networks neural-mixed-tv[,neural-6x6-n100]
        [--settings 4x4:20,6x6:100,8x8:1000] [--targets 3] [--runs 1000] [--tv 0.1] [--beta 0.1]
-       [--max-iterations 20000] [--seed 0] [--temperature 1]
+       [--max-iterations 20000] [--seed 0] [--temperature 0]
 
 The pairs are bench_heuristic.py's (``pairs``: per setting ``RxC:N``, ``--targets`` seeded start/target pairs, each a
 uniform composition of N, the stop rule ``TV = 1/2 sum_v |S_v - T_v| <= tv``). Every pair is run ``--runs`` times by
 the heuristic (``robotherd.judge.montecarlo.evaluate``, compiled, seed ``seed + pair``) and by every network
 (``robotherd.learning.neural.rollouts.network_rollouts``, batched in JAX, seed ``seed + pair``; its actions drawn
-from ``softmax(logit / temperature)``, 1 the policy PPO trained, 0 greedy, which a cycle of moves can trap), the
+from ``softmax(logit / temperature)``, 1 the policy PPO trained, 0 greedy with its walks planned,
+``robotherd.learning.neural.walks``), the
 leader uniform, at most ``--max-iterations`` iterations (a run that did not end counts as the cap). The two engines draw from
 different generators (numpy's PCG64, JAX's threefry), so the runs are independent samples, not common random
 numbers: the ratio's interval is the delta method's on ``log(mean_net / mean_heur)``, ``exp(+-1.96 sqrt(s_n^2 /
@@ -52,8 +53,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--networks", required=True, help="network names or paths, comma-separated")
     add_setting_arguments(parser)
-    parser.add_argument("--temperature", type=float, default=1.0,
-                        help="the networks' actions: 0 greedy, tau > 0 sampled from softmax(logit / tau)")
+    parser.add_argument("--temperature", type=float, default=0.0,
+                        help="the networks' actions: 0 greedy, its walks planned (the default), tau > 0 sampled "
+                             "from softmax(logit / tau)")
     args = parser.parse_args()
     networks = {}
     for name in args.networks.split(","):

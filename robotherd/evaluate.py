@@ -54,6 +54,10 @@ def _parser() -> cli.ArgumentParser:
                         help="--leader heuristic: the gain it ranks the cells by")
     parser.add_argument("--travel-cost", type=cli.non_negative_float, default=DEFAULT_TRAVEL_COST,
                         help="--leader heuristic: one move's worth as a share of the best cell's gain")
+    parser.add_argument("--greedy-walks", action="store_true",
+                        help="a network leader: act as the greedy network does, its cycles of moves kept (by "
+                             "default they are replaced by shortest walks to a cell where it Stays: "
+                             "robotherd.learning.neural.walks)")
     parser.add_argument("--agents", type=cli.positive_int, metavar="N", help="number of followers N "
                         "(default: the policy's)")
     parser.add_argument("--beta", type=cli.positive_float, help="repulsion rate per edge (default: the policy's)")
@@ -157,7 +161,7 @@ def _network_setting(args, policy: NeuralPolicy) -> NeuralPolicy:
     ``--D`` (the targets' resolution for ``--pairs``), each defaulting to the file's; the options are then used up,
     so that the rest reads the setting as the policy's own."""
     network = policy.in_setting(None if args.grid is None else grid(*args.grid), args.agents, args.beta, args.mu,
-                                True if args.exact else None, args.D)
+                                True if args.exact else None, args.D).with_planning(not args.greedy_walks)
     args.grid = args.agents = args.beta = args.mu = args.D = None
     args.exact = False
     return network
@@ -172,6 +176,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         policy = _network_setting(args, policy)  # uses --grid up
     elif args.leader is None and args.grid is not None:
         raise ValueError("--grid sets the heuristic or a network leader's setting; a table keeps its own graph")
+    if args.greedy_walks and not isinstance(policy, NeuralPolicy):
+        raise ValueError(f"--greedy-walks is for a network leader; {args.policy or args.leader} is not one")
     if args.pairs is not None:
         args.method = args.method or "exact"
         return _main_pairs(args, policy)

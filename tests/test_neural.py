@@ -306,6 +306,18 @@ def test_the_commands_train_evaluate_and_run_a_network(tmp_path):
     table = subprocess.run(python + ["robotherd.evaluate", "--policy", "sarsa", "--grid", "3x3"],
                            capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert table.returncode == 2 and "a table keeps its own graph" in table.stderr
+    walks = subprocess.run(python + ["robotherd.evaluate", "--policy", "sarsa", "--greedy-walks"],
+                           capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert walks.returncode == 2 and "--greedy-walks is for a network leader; sarsa" in walks.stderr
+    trapped = {}
+    for flags in ([], ["--greedy-walks"]):  # the shipped 3x3 network has cycles of moves at N = 4 (test_walks)
+        run = subprocess.run(python + ["robotherd.evaluate", "--policy", "neural-3x3-n10", "--agents", "4", "--D", "4",
+                                       "--initial", "4,0,0,0,0,0,0,0,0", "--target", "0,0,1,0,1,0,0,0,2", "--method",
+                                       "exact", "--json", *flags], capture_output=True, text=True, cwd=ROOT,
+                             timeout=300)
+        assert run.returncode == 0, run.stderr
+        trapped[bool(flags)] = json.loads(run.stdout.splitlines()[-1])["trapped_states"]
+    assert trapped == {False: 0, True: 6}
     testbed = subprocess.run(python + ["robotherd.experiment", "--policy", str(out), "--grid", "2x2", "--robots", "6",
                                        "--initial", "6,0,0,0", "--target", "0,3,3,0", "--max-iterations", "3",
                                        "--no-video", "--json"], capture_output=True, text=True, cwd=ROOT,

@@ -248,8 +248,9 @@ class NeuralPolicy:
     """A network leader (:class:`robotherd.learning.neural.files.Network`) with :class:`Policy`'s interface.
 
     It is goal-conditioned for any target (its fractions are an input) and runs on any graph and N:
-    :meth:`in_setting` chooses them (the defaults are the file's task). :meth:`for_target` tabulates its greedy
-    action at every state ``(n, l)`` of the setting's N into a one-target :class:`Policy` with ``D = N`` (the levels
+    :meth:`in_setting` chooses them (the defaults are the file's task). Its walks of moves are planned
+    (:mod:`robotherd.learning.neural.walks`) unless :meth:`with_planning` says not. :meth:`for_target` tabulates its
+    greedy action at every state ``(n, l)`` of the setting's N into a one-target :class:`Policy` with ``D = N`` (the levels
     are then the counts themselves), which every table tool (exact evaluation, pairs, Monte Carlo) reads. Stay in
     an empty cell is masked, as the network masks it.
     """
@@ -294,6 +295,11 @@ class NeuralPolicy:
         task = HerdingTask(graph, base.beta if beta is None else beta, n, initial, target, base.D if D is None else D,
                            base.mu if mu is None else mu, exact)
         return NeuralPolicy(self.network.with_task(task))
+
+    def with_planning(self, planned: bool) -> NeuralPolicy:
+        """The same network with its walks of moves planned (the default) or as the greedy network has them
+        (:mod:`robotherd.learning.neural.walks`)."""
+        return NeuralPolicy(self.network.with_planning(planned))
 
     def goal(self, target) -> int:
         """0 for every ``target`` (robot counts, whole, >= 0, positive sum; any one is expressible)."""

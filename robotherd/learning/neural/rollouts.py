@@ -2,14 +2,17 @@
 
 The protocol is :mod:`robotherd.judge.montecarlo`'s: every run starts from the task's start counts with the leader
 uniform over the vertices and follows the network's greedy action (the largest masked logit, the lowest action on
-a tie, as :meth:`robotherd.learning.neural.files.Network.act`), or with a temperature ``tau > 0`` an action drawn
-from ``softmax(logit / tau)`` (the policy itself at ``tau = 1``), until the task's terminal rule (exact, ``TV <= tv``
+a tie, its walks planned if the network's are, as :meth:`robotherd.learning.neural.files.Network.act`:
+:mod:`robotherd.learning.neural.walks`, the network then run with the leader at every vertex, M forward passes an
+iteration), or with a temperature ``tau > 0`` an action drawn from ``softmax(logit / tau)`` (the policy itself at
+``tau = 1``), until the task's terminal rule (exact, ``TV <= tv``
 or ``MSE < mu``: :meth:`robotherd.learning.neural.env_jax.JaxChain.terminal`, the count core's test) or
 ``max_iterations``; a start already terminal takes 0 iterations. The chain is
 :class:`robotherd.learning.neural.env_jax.JaxChain` (its :meth:`~JaxChain.advance`: the count core's moves and
 repulsion, no reset), the target ``T = g / G`` with ``G`` the smallest of N and D at which it is whole.
 
-A greedy run that is trapped is stopped early, exactly: the greedy action depends on the counts, the leader's vertex and the
+A greedy run of unplanned walks that is trapped is stopped early, exactly (a planned walk ends with a Stay within
+M - 1 moves): the greedy action depends on the counts, the leader's vertex and the
 target only, and a move changes no count, so once the leader has made M moves in a row it has been at some vertex
 twice with the same counts and repeats that cycle of moves forever; such a run counts ``max_iterations`` and did
 not end, as the protocol would record it.
