@@ -2,6 +2,7 @@
 
 * :mod:`.env_jax`: the count chain stepped in JAX, batched, for training;
 * :mod:`.network`: the message-passing policy and value network;
+* :mod:`.walks`: the acting leader's walks of moves planned, so that none cycles;
 * :mod:`.ppo`: the learner (PPO with action masks, the whole update loop compiled);
 * :mod:`.rollouts`: the network's Monte Carlo test runs, batched in JAX (grids whose tables do not fit);
 * :mod:`.checkpoint`: a stopped run's state written beside the network file and read back by ``train --resume``;

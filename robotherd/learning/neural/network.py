@@ -30,7 +30,9 @@ With ``h = h^L``, ``g = g^L``, the leader's action ``a`` taking it to ``u_a = mo
 
 ``A_l`` is the paper's action set at ``l`` (:attr:`robotherd.graph.Graph.valid`: the moves along an edge out of
 ``l`` and Stay) less Stay on an empty cell, the one action that changes nothing. The policy is
-``pi(a | x) = softmax(logit)_a``; the greedy leader takes the largest logit (the lowest action on a tie).
+``pi(a | x) = softmax(logit)_a``; the greedy leader takes the largest logit (the lowest action on a tie), and the
+leader that acts (:class:`robotherd.learning.neural.files.Network`) replaces the greedy network's cycles of moves
+by shortest walks to a cell where it Stays (:mod:`robotherd.learning.neural.walks`).
 
 Every function here takes the array module ``xp`` (``numpy`` or ``jax.numpy``) and uses only operations both
 have, so the one definition is trained under JAX (:mod:`.ppo`) and run by numpy when the leader acts (no JAX needed
