@@ -157,12 +157,12 @@ def _main_pairs(args, policy: Policy | HeuristicLeader) -> int:
 
 
 def _network_setting(args, policy: NeuralPolicy) -> NeuralPolicy:
-    """A network leader in the setting of ``--grid``, ``--agents``, ``--beta``, ``--mu`` or ``--exact`` and
-    ``--D`` (the targets' resolution for ``--pairs``), each defaulting to the file's; the options are then used up,
-    so that the rest reads the setting as the policy's own."""
+    """A network leader in the setting of ``--grid``, ``--agents``, ``--beta``, ``--mu``, ``--tv`` or ``--exact``
+    and ``--D`` (the targets' resolution for ``--pairs``), each defaulting to the file's; the options are then used
+    up, so that the rest reads the setting as the policy's own."""
     network = policy.in_setting(None if args.grid is None else grid(*args.grid), args.agents, args.beta, args.mu,
-                                True if args.exact else None, args.D).with_planning(not args.greedy_walks)
-    args.grid = args.agents = args.beta = args.mu = args.D = None
+                                True if args.exact else None, args.D, args.tv).with_planning(not args.greedy_walks)
+    args.grid = args.agents = args.beta = args.mu = args.D = args.tv = None
     args.exact = False
     return network
 

@@ -139,5 +139,19 @@ def test_a_network_runs_on_a_grid_it_was_not_trained_on():
                           *observe(jnp.asarray(counts), jnp.asarray(leaders), jnp.asarray(targets / 50.0),
                                    jnp.full(64, 50), False, 0.0025, GraphArrays.of(g).to(jnp), jnp, 0.1),
                           jnp.asarray(leaders), net.config, GraphArrays.of(g).to(jnp), jnp)
-    numpy_actions = [net.act(c, int(l), target=t)[0] for c, l, t in zip(counts, leaders, targets)]
+    greedy = net.with_planning(False)  # the plain greedy network; the planned walks are test_walks.py's
+    numpy_actions = [greedy.act(c, int(l), target=t)[0] for c, l, t in zip(counts, leaders, targets)]
     np.testing.assert_array_equal(np.argmax(np.asarray(jax_logits), axis=1), numpy_actions)
+
+
+def test_a_network_keeps_the_tv_rule_of_its_setting_in_its_tables():
+    """A network's setting and its one-target tables keep the TV rule: the file's (neural-mixed-tv), or --tv's for a
+    network trained on exact targets; --mu or --exact replace it."""
+    mixed = load_policy("neural-mixed-tv").in_setting(grid(2, 2), n_agents=10, D=10)
+    assert mixed.task.tv == 0.1 and mixed.for_target([0.1, 0.4, 0.4, 0.1]).task.tv == 0.1
+    switched = load_policy("neural-2x2-n10").in_setting(tv=0.2)
+    one = switched.for_target([0.1, 0.4, 0.4, 0.1])
+    assert (one.task.tv, one.task.exact) == (0.2, False)
+    assert one.task.is_terminal(np.array([2, 3, 4, 1])) and not one.task.is_terminal(np.array([4, 2, 2, 2]))
+    assert load_policy("neural-mixed-tv").in_setting(mu=0.0025).task.tv is None
+    assert load_policy("neural-mixed-tv").in_setting(exact=True).task.tv is None

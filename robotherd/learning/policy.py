@@ -278,14 +278,16 @@ class NeuralPolicy:
         return self.metadata.get("algorithm")
 
     def in_setting(self, graph: Graph | None = None, n_agents: int | None = None, beta=None, mu: float | None = None,
-                   exact: bool | None = None, D: int | None = None) -> NeuralPolicy:
+                   exact: bool | None = None, D: int | None = None, tv: float | None = None) -> NeuralPolicy:
         """The same network in another setting: each argument given replaces the file's (``mu`` alone makes the
-        rule ``MSE < mu``); with another graph or N the start is every robot in vertex 0 and the target every robot
-        in the last vertex (:func:`robotherd.goal.default_target`) unless the file's are whole there."""
+        rule ``MSE < mu``, ``tv`` alone ``TV <= tv``, ``exact`` the exact target); with another graph or N the start
+        is every robot in vertex 0 and the target every robot in the last vertex
+        (:func:`robotherd.goal.default_target`) unless the file's are whole there."""
         base = self.task
         graph = base.graph if graph is None else graph
         n = base.n_agents if n_agents is None else n_agents
-        exact = (False if mu is not None else base.exact) if exact is None else exact
+        exact = (False if mu is not None or tv is not None else base.exact) if exact is None else exact
+        tv = tv if tv is not None else None if mu is not None or exact else base.tv
         m = graph.n_vertices
         initial, target = base.initial, base.target
         if (graph, n) != (base.graph, base.n_agents):
@@ -293,7 +295,7 @@ class NeuralPolicy:
             if len(target) != m or not all(abs(n * t - round(n * t)) < 1e-9 for t in target):
                 target = default_target(m, n)
         task = HerdingTask(graph, base.beta if beta is None else beta, n, initial, target, base.D if D is None else D,
-                           base.mu if mu is None else mu, exact)
+                           base.mu if mu is None else mu, exact, tv)
         return NeuralPolicy(self.network.with_task(task))
 
     def with_planning(self, planned: bool) -> NeuralPolicy:
@@ -319,7 +321,7 @@ class NeuralPolicy:
         setting) as a one-target :class:`Policy` of the setting at ``D = N`` (class docstring)."""
         base = self.task.with_target(check_fractions(fractions, self.task.n_vertices, "target"))
         task = HerdingTask(base.graph, base.beta, base.n_agents, base.initial, base.target, base.n_agents, base.mu,
-                           base.exact)
+                           base.exact, base.tv)
         q = self.network.table(task, table_index(task))
         metadata = {"algorithm": self.algorithm, "task": task.to_dict(), "training": {"mask_noops": True},
                     "network": self.metadata.get("network")}
