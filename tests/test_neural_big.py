@@ -10,6 +10,7 @@ import pytest
 from robotherd.chain.compositions import all_compositions
 from robotherd.chain.graph import grid
 from robotherd.chain.task import HerdingTask, terminal_rows
+from robotherd.judge.exact import evaluate_exact
 from robotherd.judge.montecarlo import evaluate
 from robotherd.learning.neural.env_jax import EnvSpec, EnvState, JaxChain
 from robotherd.learning.neural.files import load_network
@@ -155,3 +156,20 @@ def test_a_network_keeps_the_tv_rule_of_its_setting_in_its_tables():
     assert one.task.is_terminal(np.array([2, 3, 4, 1])) and not one.task.is_terminal(np.array([4, 2, 2, 2]))
     assert load_policy("neural-mixed-tv").in_setting(mu=0.0025).task.tv is None
     assert load_policy("neural-mixed-tv").in_setting(exact=True).task.tv is None
+
+
+def test_planned_rollouts_agree_with_the_exact_planned_leader():
+    """The shipped 3x3 network at N = 4 towards [0, 0, 1, 0, 1, 0, 0, 0, 2], where its greedy walks cycle
+    (test_walks.py): the JAX runs with planned walks (a walk's plan computed once, when it starts, and kept while
+    the counts stay) end, with the exact planned leader's mean within 4 standard errors; planned anew at every
+    chunk of 7 iterations instead of 64, the runs are the same."""
+    policy = load_policy("neural-3x3-n10").in_setting(n_agents=4, D=4)
+    target = [0, 0, 0.25, 0, 0.25, 0, 0, 0, 0.5]
+    one = policy.for_target(target)
+    task = one.task
+    exact = evaluate_exact(one, task)
+    network = policy.network.with_task(task)
+    iterations, terminated = network_rollouts(network, task, 500, 1000, seed=3)
+    assert terminated.mean() > 0.99
+    assert abs(iterations.mean() - exact.mean) < 4 * iterations.std() / np.sqrt(500), (iterations.mean(), exact.mean)
+    np.testing.assert_array_equal(network_rollouts(network, task, 60, 1000, seed=3, chunk=7)[0], iterations[:60])

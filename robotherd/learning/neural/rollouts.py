@@ -3,8 +3,8 @@
 The protocol is :mod:`robotherd.judge.montecarlo`'s: every run starts from the task's start counts with the leader
 uniform over the vertices and follows the network's greedy action (the largest masked logit, the lowest action on
 a tie, its walks planned if the network's are, as :meth:`robotherd.learning.neural.files.Network.act`:
-:mod:`robotherd.learning.neural.walks`, the network then run with the leader at every vertex, M forward passes an
-iteration), or with a temperature ``tau > 0`` an action drawn from ``softmax(logit / tau)`` (the policy itself at
+:mod:`robotherd.learning.neural.walks`; a run that moves needs the network at every vertex of its counts, which
+is computed when its walk starts and kept while the counts stay, i.e. until its next Stay), or with a temperature ``tau > 0`` an action drawn from ``softmax(logit / tau)`` (the policy itself at
 ``tau = 1``), until the task's terminal rule (exact, ``TV <= tv``
 or ``MSE < mu``: :meth:`robotherd.learning.neural.env_jax.JaxChain.terminal`, the count core's test) or
 ``max_iterations``; a start already terminal takes 0 iterations. The chain is
@@ -42,6 +42,9 @@ from robotherd.learning.neural.walks import walk_actions
 
 __all__ = ["network_rollouts", "target_levels"]
 
+PLAN_WIDTH = 64
+"""Runs whose walks are planned in one forward pass of the network at every vertex (``PLAN_WIDTH * M`` graphs)."""
+
 
 def target_levels(task: HerdingTask) -> tuple[int, np.ndarray]:
     """``(G, g)``: the task's target as a composition ``g`` of ``G`` (``T = g / G``), ``G`` the task's N if ``N T``
@@ -66,30 +69,52 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: fl
     planned = network.planned and temperature == 0
     dist = jnp.asarray(spec.graph.shortest_paths[0]) if planned else None
 
-    def greedy(state):
-        """The greedy action of every run, its walk planned if the network's is (the network then runs with the
-        leader at every vertex of each run's counts)."""
-        if not planned:
-            return jnp.argmax(policy_logits(state.counts, state.leader, chain.target(state), state.n_agents), axis=1)
-        b = state.leader.shape[0]
-        everywhere = policy_logits(jnp.repeat(state.counts, m, axis=0), jnp.tile(jnp.arange(m), b),
-                                   jnp.repeat(chain.target(state), m, axis=0), jnp.repeat(state.n_agents, m))
-        actions = walk_actions(everywhere.reshape(b, m, -1), graph.move, dist, graph.stay, jnp)
-        return jnp.take_along_axis(actions, state.leader[:, None], axis=1)[:, 0]
-
     def policy_logits(counts, leader, target, n_agents):
         x, mask = observe(counts, leader, target, n_agents, spec.exact, spec.mu, graph, jnp, spec.tv)
         return apply(params, x, mask, leader, network.config, graph, jnp)[0]
 
+    def plan_rows(state, rows):
+        """``(K, M)``: the planned actions at every vertex of the counts of runs ``rows`` (``(K,)``, any index
+        past the batch read as run 0)."""
+        rows = jnp.where(rows < state.leader.shape[0], rows, 0)
+        k = rows.shape[0]
+        everywhere = policy_logits(jnp.repeat(state.counts[rows], m, axis=0), jnp.tile(jnp.arange(m), k),
+                                   jnp.repeat(chain.target(state)[rows], m, axis=0),
+                                   jnp.repeat(state.n_agents[rows], m))
+        return walk_actions(everywhere.reshape(k, m, -1), graph.move, dist, graph.stay, jnp)
+
+    def greedy(state, plan, fresh):
+        """``(action, plan, fresh)``: the greedy action of every run, its walk planned if the network's is. A run
+        whose greedy action at its vertex is Stay Stays (a Stay is planned as it is); one that moves reads the
+        planned actions of its counts at every vertex, ``plan`` (``(B, M)``), computed for the runs not ``fresh``
+        (their counts changed since, by a Stay) ``width`` at a time, so that the network runs at every vertex only
+        where a walk starts."""
+        first = jnp.argmax(policy_logits(state.counts, state.leader, chain.target(state), state.n_agents), axis=1)
+        if not planned:
+            return first, plan, fresh
+        b = first.shape[0]
+        need = (first != graph.stay) & ~fresh
+        width = min(b, PLAN_WIDTH)
+        order = jnp.nonzero(need, size=b + width, fill_value=b)[0]  # the runs to plan, then b (none) past them
+
+        def chunk_of(i, plan):
+            rows = jax.lax.dynamic_slice(order, (i * width,), (width,))
+            return plan.at[rows].set(plan_rows(state, rows), mode="drop")  # the rows b are dropped
+
+        plan = jax.lax.fori_loop(0, (need.sum() + width - 1) // width, chunk_of, plan)
+        action = jnp.where(first == graph.stay, graph.stay, jnp.take_along_axis(plan, state.leader[:, None], 1)[:, 0])
+        return action, plan, fresh | need
+
     def one(carry, _):
-        keys, state, done, ended, idle, iterations = carry
+        keys, state, done, ended, idle, iterations, plan, fresh = carry
         step_keys = jax.vmap(jax.random.fold_in)(keys, state.t + 1)
         if temperature > 0:
             logits = policy_logits(state.counts, state.leader, chain.target(state), state.n_agents)
             action_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(step_keys, 1)
             action = jax.vmap(jax.random.categorical)(action_keys, logits / temperature)
         else:
-            action = greedy(state)
+            action, plan, fresh = greedy(state, plan, fresh)
+        fresh = fresh & (action != graph.stay)  # a Stay may change the counts
         stepped, terminated = jax.vmap(chain.advance)(step_keys, state, action)
         state = jax.tree.map(lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (new.ndim - 1)), old, new),
                              stepped, state)
@@ -97,11 +122,12 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: fl
         idle = jnp.where(done, idle, jnp.where(action == graph.stay, 0, idle + 1))
         ended = ended | (~done & terminated)
         trapped = (idle >= m) if temperature == 0 else jnp.zeros_like(done)
-        return (keys, state, done | ended | trapped, ended, idle, iterations), None
+        return (keys, state, done | ended | trapped, ended, idle, iterations, plan, fresh), None
 
     def run(keys, state, done, ended, idle, iterations):
-        carry = (keys, state, done, ended, idle, iterations)
-        return jax.lax.scan(one, carry, None, length=chunk)[0][1:]
+        b = state.leader.shape[0]
+        carry = (keys, state, done, ended, idle, iterations, jnp.zeros((b, m), jnp.int32), jnp.zeros(b, bool))
+        return jax.lax.scan(one, carry, None, length=chunk)[0][1:6]
 
     return jax.jit(run)
 
