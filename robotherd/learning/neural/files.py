@@ -130,14 +130,17 @@ class Network:
     def actions(self, counts: np.ndarray, leader: np.ndarray, target: np.ndarray) -> np.ndarray:
         """``(B,)`` int64: the greedy leader's action at ``counts`` ``(B, M)``, ``leader`` ``(B,)``, ``target``
         ``(B, M)`` fractions (:meth:`logits`), its walk planned if :attr:`planned` (the network then runs with the
-        leader at every vertex of each row's counts)."""
-        counts, leader = np.asarray(counts), np.asarray(leader)
-        if not self.planned:
-            return np.argmax(self.logits(counts, leader, target), axis=1)
-        b, m = counts.shape
-        everywhere = self.logits(np.repeat(counts, m, axis=0), np.tile(np.arange(m), b),
-                                 np.repeat(np.asarray(target), m, axis=0)).reshape(b, m, -1)
-        return self._actions(everywhere)[np.arange(b), leader]
+        leader at every vertex of the counts of each row whose greedy action is a move)."""
+        counts, leader, target = np.asarray(counts), np.asarray(leader), np.asarray(target)
+        actions = np.argmax(self.logits(counts, leader, target), axis=1)
+        moving = np.flatnonzero(actions != self._graph.stay)  # a greedy Stay is planned as it is
+        if not self.planned or moving.size == 0:
+            return actions
+        m = counts.shape[1]
+        everywhere = self.logits(np.repeat(counts[moving], m, axis=0), np.tile(np.arange(m), moving.size),
+                                 np.repeat(target[moving], m, axis=0)).reshape(moving.size, m, -1)
+        actions[moving] = self._actions(everywhere)[np.arange(moving.size), leader[moving]]
+        return actions
 
     def _actions(self, logits: np.ndarray) -> np.ndarray:
         """``(B, M)``: the leader's action at each vertex of B count states from their ``(B, M, A)`` logits."""
