@@ -83,8 +83,9 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: fl
                                    jnp.repeat(state.n_agents[rows], m))
         return walk_actions(everywhere.reshape(k, m, -1), graph.move, dist, graph.stay, jnp)
 
-    def greedy(state, plan, fresh):
-        """``(action, plan, fresh)``: the greedy action of every run, its walk planned if the network's is. A run
+    def greedy(state, plan, fresh, done):
+        """``(action, plan, fresh)``: the greedy action of every run not ``done``, its walk planned if the
+        network's is. A run
         whose greedy action at its vertex is Stay Stays (a Stay is planned as it is); one that moves reads the
         planned actions of its counts at every vertex, ``plan`` (``(B, M)``), computed for the runs not ``fresh``
         (their counts changed since, by a Stay) ``width`` at a time, so that the network runs at every vertex only
@@ -93,7 +94,7 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: fl
         if not planned:
             return first, plan, fresh
         b = first.shape[0]
-        need = (first != graph.stay) & ~fresh
+        need = (first != graph.stay) & ~fresh & ~done
         width = min(b, PLAN_WIDTH)
         order = jnp.nonzero(need, size=b + width, fill_value=b)[0]  # the runs to plan, then b (none) past them
 
@@ -113,7 +114,7 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: fl
             action_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(step_keys, 1)
             action = jax.vmap(jax.random.categorical)(action_keys, logits / temperature)
         else:
-            action, plan, fresh = greedy(state, plan, fresh)
+            action, plan, fresh = greedy(state, plan, fresh, done)
         fresh = fresh & (action != graph.stay)  # a Stay may change the counts
         stepped, terminated = jax.vmap(chain.advance)(step_keys, state, action)
         state = jax.tree.map(lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (new.ndim - 1)), old, new),
