@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import re
 import signal
 import subprocess
@@ -252,18 +253,21 @@ def test_exact_evaluation_agrees_with_the_network_acting(trained, planned):
     assert abs(lengths.mean() - exact.mean) < 4 * error + 1e-9, (lengths.mean(), exact.mean, error)
 
 
-def test_train_ppo_stopped_by_a_signal_resumes_to_the_network_of_a_run_through(tmp_path):
+def test_train_ppo_stopped_by_a_signal_resumes_to_the_network_of_a_run_through(tmp_path, request):
     """SIGINT during train --algo ppo writes the checkpoint (exit 130); the same command beside it is refused
-    without --resume (exit 2); with --resume it ends with the run-through's network and removes the checkpoint."""
+    without --resume (exit 2); with --resume it ends with the run-through's network and removes the checkpoint.
+    The four processes share JAX's compilation cache, so that only the first compiles."""
     args = [sys.executable, "-m", "robotherd.train", "--algo", "ppo", "--agents", "10", "--exact", "--target", "any",
             "--envs", "16", "--rollout", "8", "--updates", "40", "--hidden", "8", "--near-starts", "0.3",
             "--gamma", "0.98", "--seed", "5"]
+    env = os.environ | {"JAX_COMPILATION_CACHE_DIR": str(request.config.cache.mkdir("jax")),
+                        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
     through = subprocess.run(args + ["--out", str(tmp_path / "through.npz"), "--quiet"], capture_output=True,
-                             text=True, cwd=ROOT, timeout=600)
+                             text=True, cwd=ROOT, timeout=600, env=env)
     assert through.returncode == 0, through.stderr
     out, checkpoint = tmp_path / "part.npz", tmp_path / "part.checkpoint.npz"
     proc = subprocess.Popen(args + ["--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=ROOT)
+                            cwd=ROOT, env=env)
     seen = ""
     while "update" not in seen and proc.poll() is None:  # the bar's first line: training has started
         seen += proc.stderr.read(1)
@@ -273,10 +277,11 @@ def test_train_ppo_stopped_by_a_signal_resumes_to_the_network_of_a_run_through(t
     stopped = re.search(r"SIGINT: stopped after update (\d+)/40; checkpoint (.*); rerun with --resume", stderr)
     assert stopped and int(stopped.group(1)) < 40 and "Traceback" not in stderr, stderr[-500:]
     assert checkpoint.is_file() and not out.exists()
-    refused = subprocess.run(args + ["--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    refused = subprocess.run(args + ["--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=600,
+                             env=env)
     assert refused.returncode == 2 and "holds a stopped run" in refused.stderr and "--resume" in refused.stderr
     done = subprocess.run(args + ["--out", str(out), "--resume", "--quiet"], capture_output=True, text=True,
-                          cwd=ROOT, timeout=600)
+                          cwd=ROOT, timeout=600, env=env)
     assert done.returncode == 0, done.stderr
     resumed, whole = load_network(out), load_network(tmp_path / "through.npz")
     assert all(np.array_equal(resumed.params[k], v) for k, v in whole.params.items())

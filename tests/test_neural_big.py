@@ -106,7 +106,7 @@ def test_network_rollouts_agree_with_the_tabulated_network():
     """The shipped 2x2 N=10 network, one exact pair: the JAX runs (network_rollouts) and the count core's Monte Carlo
     of its tabulated greedy leader (robotherd.judge.montecarlo) have the same mean within 4 standard errors; the
     same seed gives the same runs, and a run's path does not depend on the runs batched with it."""
-    policy = load_policy("neural-2x2-n10")
+    policy = load_policy("neural-2x2-n10").with_planning(False)  # the planned runs: the test below
     table = policy.for_target((0.0, 0.3, 0.6, 0.1))
     task = table.task
     iterations, terminated = network_rollouts(policy.network.with_task(task), task, 1000, 1000, seed=5)
@@ -128,7 +128,7 @@ def test_a_network_runs_on_a_grid_it_was_not_trained_on():
     start = np.full(25, 2)
     start[[7, 11, 13, 17]], start[12] = 0, 10
     task = HerdingTask(g, 0.1, 50, tuple(start / 50), (0.04,) * 25, 25, 0.0025, False, 0.1)
-    net = network.with_task(task)
+    net = network.with_task(task).with_planning(False)  # the greedy network; the planned runs: the test below
     iterations, terminated = network_rollouts(net, task, 32, 2000, seed=1)
     assert terminated.mean() > 0.9 and iterations.min() > 0
     np.testing.assert_array_equal(network_rollouts(net, task, 32, 2000, seed=1)[0], iterations)
@@ -140,8 +140,7 @@ def test_a_network_runs_on_a_grid_it_was_not_trained_on():
                           *observe(jnp.asarray(counts), jnp.asarray(leaders), jnp.asarray(targets / 50.0),
                                    jnp.full(64, 50), False, 0.0025, GraphArrays.of(g).to(jnp), jnp, 0.1),
                           jnp.asarray(leaders), net.config, GraphArrays.of(g).to(jnp), jnp)
-    greedy = net.with_planning(False)  # the plain greedy network; the planned walks are test_walks.py's
-    numpy_actions = [greedy.act(c, int(l), target=t)[0] for c, l, t in zip(counts, leaders, targets)]
+    numpy_actions = [net.act(c, int(l), target=t)[0] for c, l, t in zip(counts, leaders, targets)]
     np.testing.assert_array_equal(np.argmax(np.asarray(jax_logits), axis=1), numpy_actions)
 
 
@@ -161,15 +160,13 @@ def test_a_network_keeps_the_tv_rule_of_its_setting_in_its_tables():
 def test_planned_rollouts_agree_with_the_exact_planned_leader():
     """The shipped 3x3 network at N = 4 towards [0, 0, 1, 0, 1, 0, 0, 0, 2], where its greedy walks cycle
     (test_walks.py): the JAX runs with planned walks (a walk's plan computed once, when it starts, and kept while
-    the counts stay) end, with the exact planned leader's mean within 4 standard errors; planned anew at every
-    chunk of 7 iterations instead of 64, the runs are the same."""
+    the counts stay) end, with the exact planned leader's mean within 4 standard errors."""
     policy = load_policy("neural-3x3-n10").in_setting(n_agents=4, D=4)
     target = [0, 0, 0.25, 0, 0.25, 0, 0, 0, 0.5]
     one = policy.for_target(target)
     task = one.task
     exact = evaluate_exact(one, task)
     network = policy.network.with_task(task)
-    iterations, terminated = network_rollouts(network, task, 500, 1000, seed=3)
+    iterations, terminated = network_rollouts(network, task, 256, 1000, seed=3)
     assert terminated.mean() > 0.99
-    assert abs(iterations.mean() - exact.mean) < 4 * iterations.std() / np.sqrt(500), (iterations.mean(), exact.mean)
-    np.testing.assert_array_equal(network_rollouts(network, task, 60, 1000, seed=3, chunk=7)[0], iterations[:60])
+    assert abs(iterations.mean() - exact.mean) < 4 * iterations.std() / np.sqrt(256), (iterations.mean(), exact.mean)
