@@ -110,7 +110,7 @@ class Network:
         whole, >= 0, positive sum: its fractions are what the network reads); returns ``(action, was_random)``,
         as :meth:`robotherd.policy.Policy.act`: with probability ``epsilon`` uniform over the available actions
         (``rng`` needed), else the largest logit (the lowest action on a tie), its walk planned if
-        :attr:`planned` (the network then runs at every vertex of these counts)."""
+        :attr:`planned` (:meth:`actions`)."""
         if not (0 <= epsilon <= 1):
             raise ValueError(f"epsilon is {epsilon!r}; it must be in [0, 1]")
         if epsilon > 0 and rng is None:
@@ -139,13 +139,11 @@ class Network:
         m = counts.shape[1]
         everywhere = self.logits(np.repeat(counts[moving], m, axis=0), np.tile(np.arange(m), moving.size),
                                  np.repeat(target[moving], m, axis=0)).reshape(moving.size, m, -1)
-        actions[moving] = self._actions(everywhere)[np.arange(moving.size), leader[moving]]
+        actions[moving] = self._planned_actions(everywhere)[np.arange(moving.size), leader[moving]]
         return actions
 
-    def _actions(self, logits: np.ndarray) -> np.ndarray:
-        """``(B, M)``: the leader's action at each vertex of B count states from their ``(B, M, A)`` logits."""
-        if not self.planned:
-            return np.argmax(logits, axis=2)
+    def _planned_actions(self, logits: np.ndarray) -> np.ndarray:
+        """``(B, M)``: the planned action at each vertex of B count states from their ``(B, M, A)`` logits."""
         dist = self.task.graph.shortest_paths[0]
         return walk_actions(logits, self._graph.move, dist, self._graph.stay)
 
@@ -166,7 +164,7 @@ class Network:
             leaders = np.tile(np.arange(m), block.shape[0])
             logits = network.logits(rows, leaders, np.broadcast_to(target, rows.shape)).reshape(block.shape[0], m, -1)
             if self.planned:
-                chosen = network._actions(logits)[:, :, None]
+                chosen = network._planned_actions(logits)[:, :, None]
                 raised = logits.max(axis=2, keepdims=True) + 1
                 np.put_along_axis(logits, chosen, raised, axis=2)
             out[first:first + block.shape[0]] = logits
