@@ -159,8 +159,9 @@ def test_a_network_keeps_the_tv_rule_of_its_setting_in_its_tables():
 
 def test_planned_rollouts_agree_with_the_exact_planned_leader():
     """The shipped 3x3 network at N = 4 towards [0, 0, 1, 0, 1, 0, 0, 0, 2], where its greedy walks cycle
-    (test_walks.py): the JAX runs with planned walks (a walk's plan computed once, when it starts, and kept while
-    the counts stay) end, with the exact planned leader's mean within 4 standard errors."""
+    (test_walks.py): the JAX runs with planned walks (a walk followed ahead when it starts, planned at every
+    vertex only if it cycles, the plan kept while the counts stay) end, with the exact planned leader's mean within
+    4 standard errors. (A walk that cycles, taken as one that ends, traps its runs: this fails.)"""
     policy = load_policy("neural-3x3-n10").in_setting(n_agents=4, D=4)
     target = [0, 0, 0.25, 0, 0.25, 0, 0, 0, 0.5]
     one = policy.for_target(target)

@@ -3,9 +3,11 @@
 The protocol is :mod:`robotherd.judge.montecarlo`'s: every run starts from the task's start counts with the leader
 uniform over the vertices and follows the network's greedy action (the largest masked logit, the lowest action on
 a tie, its walks planned if the network's are, as :meth:`robotherd.learning.neural.files.Network.act`:
-:mod:`robotherd.learning.neural.walks`; a run that moves needs the network at every vertex of its counts, which
-is computed when its walk starts and kept while the counts stay, i.e. until its next Stay), or with a temperature ``tau > 0`` an action drawn from ``softmax(logit / tau)`` (the policy itself at
-``tau = 1``), until the task's terminal rule (exact, ``TV <= tv``
+:mod:`robotherd.learning.neural.walks`: when a run starts a walk of moves, its greedy walk is followed ahead at
+the same counts; if it ends with a Stay the run follows the network, which is then its plan, and only if it cycles
+is the network run at every vertex of the counts for the planned actions, kept until the run's next Stay), or with
+a temperature ``tau > 0`` an action drawn from ``softmax(logit / tau)`` (the policy itself at ``tau = 1``), until
+the task's terminal rule (exact, ``TV <= tv``
 or ``MSE < mu``: :meth:`robotherd.learning.neural.env_jax.JaxChain.terminal`, the count core's test) or
 ``max_iterations``; a start already terminal takes 0 iterations. The chain is
 :class:`robotherd.learning.neural.env_jax.JaxChain` (its :meth:`~JaxChain.advance`: the count core's moves and
@@ -42,8 +44,10 @@ from robotherd.learning.neural.walks import walk_actions
 
 __all__ = ["network_rollouts", "target_levels"]
 
-PLAN_WIDTH = 64
-"""Runs whose walks are planned in one forward pass of the network at every vertex (``PLAN_WIDTH * M`` graphs)."""
+WALK_WIDTH = 16
+"""Runs whose greedy walks are followed ahead in step (``WALK_WIDTH`` graphs a forward pass)."""
+PLAN_WIDTH = 4
+"""Runs whose walks cycle planned in one forward pass of the network at every vertex (``PLAN_WIDTH * M`` graphs)."""
 
 
 def target_levels(task: HerdingTask) -> tuple[int, np.ndarray]:
@@ -83,39 +87,76 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: fl
                                    jnp.repeat(state.n_agents[rows], m))
         return walk_actions(everywhere.reshape(k, m, -1), graph.move, dist, graph.stay, jnp)
 
-    def greedy(state, plan, fresh, done):
-        """``(action, plan, fresh)``: the greedy action of every run not ``done``, its walk planned if the
-        network's is. A run
-        whose greedy action at its vertex is Stay Stays (a Stay is planned as it is); one that moves reads the
-        planned actions of its counts at every vertex, ``plan`` (``(B, M)``), computed for the runs not ``fresh``
-        (their counts changed since, by a Stay) ``width`` at a time, so that the network runs at every vertex only
-        where a walk starts."""
+    def walk_ends(state, rows, first):
+        """``(K,)`` bool: whether the greedy walk of runs ``rows`` (``(K,)``, any index past the batch read as run
+        0) from their leader, whose greedy action is the move ``first[rows]``, reaches a Stay before a vertex it
+        has already visited (else it cycles). The network runs at the walk's vertices only, all K in step."""
+        rows = jnp.where(rows < state.leader.shape[0], rows, 0)
+        counts, target, sizes = state.counts[rows], chain.target(state)[rows], state.n_agents[rows]
+        start = state.leader[rows]
+        vertex = graph.move[start, first[rows]]
+        visited = (jnp.arange(m)[None, :] == start[:, None]) | (jnp.arange(m)[None, :] == vertex[:, None])
+
+        def step(carry):
+            vertex, visited, walking, ends = carry
+            action = jnp.argmax(policy_logits(counts, vertex, target, sizes), axis=1)
+            stays = action == graph.stay
+            after = graph.move[vertex, action]
+            again = jnp.take_along_axis(visited, after[:, None], 1)[:, 0]
+            ends = ends | (walking & stays)
+            walking = walking & ~stays & ~again
+            vertex = jnp.where(walking, after, vertex)
+            visited = visited | (walking[:, None] & (jnp.arange(m)[None, :] == vertex[:, None]))
+            return vertex, visited, walking, ends
+
+        k = rows.shape[0]
+        carry = (vertex, visited, jnp.ones(k, bool), jnp.zeros(k, bool))
+        return jax.lax.while_loop(lambda carry: carry[2].any(), step, carry)[3]
+
+    def over_rows(rows_needed, width, fill, update):
+        """``fill`` updated by ``update(rows, fill)`` over the runs where ``rows_needed`` (``(B,)`` bool) is
+        true, ``width`` at a time (the last chunk padded with the index B, past the batch)."""
+        b = rows_needed.shape[0]
+        order = jnp.nonzero(rows_needed, size=b + width, fill_value=b)[0]
+
+        def chunk_of(i, fill):
+            return update(jax.lax.dynamic_slice(order, (i * width,), (width,)), fill)
+
+        return jax.lax.fori_loop(0, (rows_needed.sum() + width - 1) // width, chunk_of, fill)
+
+    def greedy(state, plan, walk, done):
+        """``(action, plan, walk)``: the greedy action of every run not ``done``, its walk planned if the
+        network's is. A run whose greedy action at its vertex is Stay Stays (a Stay is planned as it is). When
+        one that moves starts a walk (``walk`` 0: its counts changed since it was last checked, by a Stay), its
+        greedy walk is followed ahead (``walk_ends``): if it ends with a Stay, every vertex on it is kept
+        (:mod:`.walks`), so the run follows the network (``walk`` 1) until it Stays; if it cycles, the planned
+        actions at every vertex of its counts go in ``plan`` (``(B, M)``) and the run follows them (``walk``
+        2). So the network runs at every vertex only where a walk cycles."""
         first = jnp.argmax(policy_logits(state.counts, state.leader, chain.target(state), state.n_agents), axis=1)
         if not planned:
-            return first, plan, fresh
+            return first, plan, walk
         b = first.shape[0]
-        need = (first != graph.stay) & ~fresh & ~done
-        width = min(b, PLAN_WIDTH)
-        order = jnp.nonzero(need, size=b + width, fill_value=b)[0]  # the runs to plan, then b (none) past them
-
-        def chunk_of(i, plan):
-            rows = jax.lax.dynamic_slice(order, (i * width,), (width,))
-            return plan.at[rows].set(plan_rows(state, rows), mode="drop")  # the rows b are dropped
-
-        plan = jax.lax.fori_loop(0, (need.sum() + width - 1) // width, chunk_of, plan)
-        action = jnp.where(first == graph.stay, graph.stay, jnp.take_along_axis(plan, state.leader[:, None], 1)[:, 0])
-        return action, plan, fresh | need
+        starts = (first != graph.stay) & (walk == 0) & ~done
+        ends = over_rows(starts, min(b, WALK_WIDTH), jnp.zeros(b, bool),
+                         lambda rows, ends: ends.at[rows].set(walk_ends(state, rows, first), mode="drop"))
+        cycles = starts & ~ends
+        plan = over_rows(cycles, min(b, PLAN_WIDTH), plan,
+                         lambda rows, plan: plan.at[rows].set(plan_rows(state, rows), mode="drop"))
+        walk = jnp.where(starts, jnp.where(ends, 1, 2), walk)
+        planned_action = jnp.take_along_axis(plan, state.leader[:, None], 1)[:, 0]
+        action = jnp.where(first == graph.stay, graph.stay, jnp.where(walk == 2, planned_action, first))
+        return action, plan, walk
 
     def one(carry, _):
-        keys, state, done, ended, idle, iterations, plan, fresh = carry
+        keys, state, done, ended, idle, iterations, plan, walk = carry
         step_keys = jax.vmap(jax.random.fold_in)(keys, state.t + 1)
         if temperature > 0:
             logits = policy_logits(state.counts, state.leader, chain.target(state), state.n_agents)
             action_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(step_keys, 1)
             action = jax.vmap(jax.random.categorical)(action_keys, logits / temperature)
         else:
-            action, plan, fresh = greedy(state, plan, fresh, done)
-        fresh = fresh & (action != graph.stay)  # a Stay may change the counts
+            action, plan, walk = greedy(state, plan, walk, done)
+        walk = jnp.where(action == graph.stay, 0, walk)  # a Stay may change the counts
         stepped, terminated = jax.vmap(chain.advance)(step_keys, state, action)
         state = jax.tree.map(lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (new.ndim - 1)), old, new),
                              stepped, state)
@@ -123,11 +164,11 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: fl
         idle = jnp.where(done, idle, jnp.where(action == graph.stay, 0, idle + 1))
         ended = ended | (~done & terminated)
         trapped = (idle >= m) if temperature == 0 else jnp.zeros_like(done)
-        return (keys, state, done | ended | trapped, ended, idle, iterations, plan, fresh), None
+        return (keys, state, done | ended | trapped, ended, idle, iterations, plan, walk), None
 
     def run(keys, state, done, ended, idle, iterations):
         b = state.leader.shape[0]
-        carry = (keys, state, done, ended, idle, iterations, jnp.zeros((b, m), jnp.int32), jnp.zeros(b, bool))
+        carry = (keys, state, done, ended, idle, iterations, jnp.zeros((b, m), jnp.int32), jnp.zeros(b, jnp.int32))
         return jax.lax.scan(one, carry, None, length=chunk)[0][1:6]
 
     return jax.jit(run)
