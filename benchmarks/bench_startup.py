@@ -15,7 +15,9 @@ compiled robotherd's sources again, 0.1 s). For the experiment it also prints it
 
 First of all it prints the same figures for the *floor* (:data:`FLOOR`): a process that imports numpy and numba
 and calls one cached kernel, the least any of these commands can take (numba's first call of a cached kernel
-loads its compiler's registries, scipy.linalg among them, whatever the kernel).
+loads its compiler's registries, scipy.linalg among them, whatever the kernel); with the experiment, also for the
+*experiment floor* (:data:`EXPERIMENT_FLOOR`: MuJoCo and OSQP imported as well), so that its process / loop ratio
+can be read against the least it could be: the experiment floor's wall over the run loop.
 """
 
 from __future__ import annotations
@@ -36,6 +38,9 @@ ROOT = Path(__file__).resolve().parent.parent
 FLOOR = ("import numba\n\n\n@numba.njit(cache=True)\ndef one(x):\n    return x + 1\n\n\n"
          "one(1)\n")
 """The floor's program: numpy and numba imported, one cached kernel called."""
+EXPERIMENT_FLOOR = FLOOR + "import mujoco\nimport osqp\n"
+"""The experiment's floor: the floor and the two libraries its run loop steps, MuJoCo and OSQP, imported (the least
+the experiment process takes before it reads a file or builds a model)."""
 COMMANDS = {
     "train": ["robotherd.train", "--algo", "sarsa", "--agents", "100", "--D", "20", "--episodes", "5000", "--out",
               "{tmp}/paper.npz", "--quiet"],
@@ -95,10 +100,12 @@ def main() -> None:
         env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONDONTWRITEBYTECODE")}
         if args.cold:
             env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba-cache")
-        floor = Path(tmp) / "floor.py"
-        floor.write_text(FLOOR)
-        for name in ["floor", *names]:
-            command = [str(floor)] if name == "floor" else ["-m", *(a.format(tmp=tmp) for a in COMMANDS[name])]
+        floors = {"floor": FLOOR} | ({"experiment floor": EXPERIMENT_FLOOR} if "experiment" in names else {})
+        for name, program in floors.items():
+            (Path(tmp) / f"{name.replace(' ', '_')}.py").write_text(program)
+        for name in [*floors, *names]:
+            command = [str(Path(tmp) / f"{name.replace(' ', '_')}.py")] if name in floors \
+                else ["-m", *(a.format(tmp=tmp) for a in COMMANDS[name])]
             print(f"{name}: python {' '.join(command)}")
             first = timed(command, env)  # cold with --cold; else it makes sure the cache is filled
             if args.cold:
