@@ -16,8 +16,9 @@ compiled robotherd's sources again, 0.1 s). For the experiment it also prints it
 First of all it prints the same figures for the *floor* (:data:`FLOOR`): a process that imports numpy and numba
 and calls one cached kernel, the least any of these commands can take (numba's first call of a cached kernel
 loads its compiler's registries, scipy.linalg among them, whatever the kernel); with the experiment, also for the
-*experiment floor* (:data:`EXPERIMENT_FLOOR`: MuJoCo and OSQP imported as well), so that its process / loop ratio
-can be read against the least it could be: the experiment floor's wall over the run loop.
+*library floor* (:data:`LIBRARY_FLOOR`: numpy, MuJoCo and OSQP imported, no numba), and after the experiment the
+least its process / loop ratio could be with those libraries, ``(library floor + run loop) / run loop``: the loop
+steps MuJoCo and OSQP, so their import cannot overlap it, whatever else the process does or leaves out.
 """
 
 from __future__ import annotations
@@ -38,9 +39,8 @@ ROOT = Path(__file__).resolve().parent.parent
 FLOOR = ("import numba\n\n\n@numba.njit(cache=True)\ndef one(x):\n    return x + 1\n\n\n"
          "one(1)\n")
 """The floor's program: numpy and numba imported, one cached kernel called."""
-EXPERIMENT_FLOOR = FLOOR + "import mujoco\nimport osqp\n"
-"""The experiment's floor: the floor and the two libraries its run loop steps, MuJoCo and OSQP, imported (the least
-the experiment process takes before it reads a file or builds a model)."""
+LIBRARY_FLOOR = "import numpy\nimport mujoco\nimport osqp\n"
+"""The experiment's libraries imported, numpy and the two its run loop steps, MuJoCo and OSQP, and nothing else."""
 COMMANDS = {
     "train": ["robotherd.train", "--algo", "sarsa", "--agents", "100", "--D", "20", "--episodes", "5000", "--out",
               "{tmp}/paper.npz", "--quiet"],
@@ -100,9 +100,10 @@ def main() -> None:
         env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONDONTWRITEBYTECODE")}
         if args.cold:
             env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba-cache")
-        floors = {"floor": FLOOR} | ({"experiment floor": EXPERIMENT_FLOOR} if "experiment" in names else {})
+        floors = {"floor": FLOOR} | ({"library floor": LIBRARY_FLOOR} if "experiment" in names else {})
         for name, program in floors.items():
             (Path(tmp) / f"{name.replace(' ', '_')}.py").write_text(program)
+        warm_of = {}
         for name in [*floors, *names]:
             command = [str(Path(tmp) / f"{name.replace(' ', '_')}.py")] if name in floors \
                 else ["-m", *(a.format(tmp=tmp) for a in COMMANDS[name])]
@@ -112,6 +113,12 @@ def main() -> None:
                 print(line("cold", [first]))
             warm = [timed(command, env) for _ in range(args.repeats)]
             print(line("warm", warm))
+            if name == "experiment":
+                library = statistics.median(r[0] for r in warm_of["library floor"])
+                loop = statistics.median(loop_wall(r[2]) for r in warm)
+                print(f"  least process / loop with its libraries: ({library:.2f} + {loop:.2f}) / {loop:.2f} = "
+                      f"{(library + loop) / loop:.2f}")
+            warm_of[name] = warm
     print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
 
