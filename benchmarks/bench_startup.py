@@ -101,12 +101,12 @@ def main() -> None:
         if args.cold:
             env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba-cache")
         floors = {"floor": FLOOR} | ({"library floor": LIBRARY_FLOOR} if "experiment" in names else {})
-        for name, program in floors.items():
-            (Path(tmp) / f"{name.replace(' ', '_')}.py").write_text(program)
+        programs = {name: Path(tmp) / f"{name.replace(' ', '_')}.py" for name in floors}
+        for name, path in programs.items():
+            path.write_text(floors[name])
         warm_of = {}
         for name in [*floors, *names]:
-            command = [str(Path(tmp) / f"{name.replace(' ', '_')}.py")] if name in floors \
-                else ["-m", *(a.format(tmp=tmp) for a in COMMANDS[name])]
+            command = [str(programs[name])] if name in floors else ["-m", *(a.format(tmp=tmp) for a in COMMANDS[name])]
             print(f"{name}: python {' '.join(command)}")
             first = timed(command, env)  # cold with --cold; else it makes sure the cache is filled
             if args.cold:
