@@ -22,7 +22,9 @@ installs :func:`catch_interrupts` before anything heavy is imported. Until :func
 been written, so a signal ends the process at once with the one line; inside ``main`` it raises
 :class:`Interrupted` (a ``KeyboardInterrupt``), so ``finally`` blocks and :mod:`robotherd.files` clean up, and
 :func:`run` reports it even where a library turned it into another exception (MuJoCo's ``import`` turns it into
-``ImportError``). A second signal while cleaning up ends the process at once, partial files removed.
+``ImportError``). Where Python cannot raise (a ``gc`` callback such as Dask's, a ``__del__``: the exception is
+"ignored" and the work goes on), :func:`_redeliver` sends the signal to the main thread again, to raise at the next
+point that can. A second signal while cleaning up ends the process at once, partial files removed.
 Work that must stop at a clean point (a training episode) takes the signals with :func:`deferred_interrupts`.
 """
 
@@ -33,6 +35,7 @@ import atexit
 import os
 import signal
 import sys
+import _thread
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
@@ -64,6 +67,8 @@ class Interrupted(KeyboardInterrupt):
 
 _received: int | None = None  # the first interrupting signal of this process
 _armed = False  # raise Interrupted on a signal (while run() is inside main)
+_redelivered = False  # the signal now arriving is _redeliver's, not a second one
+_unraisablehook = sys.unraisablehook  # the hook that run() replaced with _redeliver
 _prog = "robotherd"
 
 
@@ -90,12 +95,27 @@ def _at_exit(signum, frame) -> None:
 
 
 def _raise(signum, frame) -> None:
-    global _received
-    if _received is not None:
+    global _received, _redelivered
+    if _redelivered:
+        _redelivered = False
+    elif _received is not None:
         _leave(signum, " (a second signal: left without cleaning up)")
     _received = signum
     if _armed:
         raise Interrupted(signum)
+
+
+def _redeliver(unraisable) -> None:
+    """``sys.unraisablehook`` inside :func:`run`: an :class:`Interrupted` that Python had to drop (raised in a
+    ``gc`` callback or a ``__del__``) is delivered to the main thread again, silently, by another thread (there
+    ``_thread.interrupt_main`` only marks the signal: the main thread handles it at its next point, out of this
+    hook); any other unraisable exception goes to the hook that was there before."""
+    global _redelivered
+    if _armed and isinstance(unraisable.exc_value, Interrupted):
+        _redelivered = True
+        _thread.start_new_thread(_thread.interrupt_main, (unraisable.exc_value.signum,))
+    else:
+        _unraisablehook(unraisable)
 
 
 def _take(handler) -> dict:
@@ -182,9 +202,10 @@ def run(main: Callable[[Sequence[str] | None], int | None], prog: str, argv: Seq
     A ``main`` that reports an interruption itself returns ``interrupt_status(signal)``; otherwise this line is
     ``prog: interrupted by SIGINT``.
     """
-    global _prog, _received, _armed
+    global _prog, _received, _armed, _unraisablehook
     _prog, _received = prog, None
     old = _take(_raise)
+    _unraisablehook, sys.unraisablehook = sys.unraisablehook, _redeliver
     status, message = 0, None
     stdout, sys.stdout = sys.stdout, _PipeGuard(sys.stdout)
     try:
@@ -198,7 +219,7 @@ def run(main: Callable[[Sequence[str] | None], int | None], prog: str, argv: Seq
     finally:
         _armed = False  # from here a signal is only recorded
         sys.stdout.flush()  # a pipe closed early breaks here, in the guard, rather than at the interpreter's exit
-        sys.stdout = stdout
+        sys.stdout, sys.unraisablehook = stdout, _unraisablehook
         for sig, handler in old.items():  # a program's own handlers stay to the end: it is past its work now
             signal.signal(sig, _at_exit if handler is _at_start_up else handler)
     if _received is not None:  # whatever main or a library made of it, it was an interruption

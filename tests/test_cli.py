@@ -183,3 +183,27 @@ cli.finish(cli.run(main, "prog", []))
 """
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
     assert (done.returncode, done.stderr) == (143, "prog: interrupted by SIGTERM\n")
+
+
+@pytest.mark.parametrize("where", ["gc.callbacks.append(lambda phase, info: stop())",
+                                   "type('Doomed', (), {'__del__': lambda self: stop()})()"])
+def test_a_signal_where_python_cannot_raise_still_stops_the_work(where):
+    """A signal handled inside a gc callback (Dask's distributed has one) or a ``__del__``: Python "ignores" the
+    exception raised there, printed with its traceback, and the work went on to the end (the sweep of CI run 27)."""
+    script = f"""
+import gc, os, signal, time
+from robotherd import cli
+def stop():  # once
+    if not os.environ.get("STOPPED"):
+        os.environ["STOPPED"] = "1"
+        os.kill(os.getpid(), signal.SIGTERM)
+def main(argv):
+    {where}
+    gc.collect()
+    for _ in range(100):  # the work that must not go on
+        time.sleep(0.01)
+    print("finished")
+cli.finish(cli.run(main, "prog", []))
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert (done.returncode, done.stdout, done.stderr) == (143, "", "prog: interrupted by SIGTERM\n")
