@@ -155,6 +155,14 @@ def test_sampled_pairs_are_seeded_distinct_and_not_at_their_target():
     assert set(sample_pairs(SMALL, 20, seed=3, targets=3)[1].tolist()) <= set(goals.tolist())
 
 
+def test_a_few_targets_on_a_big_grid_cost_their_own_starts_only():
+    """4x4 N=8: 490,314 starts and as many targets; a table of all targets by all starts would be 224 GiB."""
+    task = HerdingTask(graph=grid(4, 4), n_agents=8, beta=0.1, D=8, tv=0.125, initial=(1,) + (0,) * 15,
+                       target=(1 / 16,) * 16)
+    starts, goals = sample_pairs(task, "all", seed=0, targets=1)
+    assert np.unique(goals).size == 1 and 400_000 < starts.size < 490_314
+
+
 def _run(capsys, module, *args):
     """Run a command in this process: ``(status, stdout, stderr)``."""
     status = cli.run(module.main, module.PROG, list(args))

@@ -120,21 +120,19 @@ def sample_pairs(task: HerdingTask, pairs: int | str, seed: int = 0,
             raise ValueError(f"targets is {targets!r}; it must be an integer in 1..{g_count} (the targets of D="
                              f"{task.D})")
         chosen_goals = np.sort(rng.choice(g_count, size=targets, replace=False))
-    met = np.ones((g_count, space.size), dtype=bool)  # goals left out: as if every start met them
-    for g in chosen_goals:
-        met[g] = _meets(task, space, int(g))
+    met = np.stack([_meets(task, space, int(g)) for g in chosen_goals])  # (chosen goals, S): nothing to herd
     if pairs == "all":
-        goals, starts = np.nonzero(~met)
-        return starts.astype(np.int64), goals.astype(np.int64)
+        rows, starts = np.nonzero(~met)
+        return starts.astype(np.int64), chosen_goals[rows].astype(np.int64)
     total = int((~met).sum())
     if isinstance(pairs, bool) or not isinstance(pairs, (int, np.integer)) or not 1 <= pairs <= total:
         raise ValueError(f"pairs is {pairs!r}; it must be 'all' or an integer in 1..{total} (the pairs of N="
                          f"{task.n_agents}, D={task.D})")
     chosen: set[tuple[int, int]] = set()
     while len(chosen) < pairs:
-        goal = int(chosen_goals[rng.integers(chosen_goals.size)])
-        free = np.flatnonzero(~met[goal])
-        chosen.add((goal, int(free[rng.integers(free.size)])))
+        row = int(rng.integers(chosen_goals.size))
+        free = np.flatnonzero(~met[row])
+        chosen.add((int(chosen_goals[row]), int(free[rng.integers(free.size)])))
     goals, starts = np.array(sorted(chosen), dtype=np.int64).T
     return starts, goals
 
