@@ -355,7 +355,10 @@ def test_the_command_runs_on_a_real_scheduler_and_workers(tmp_path):
         rows = _read(tmp_path / "out" / "tiny.csv")
         assert len(rows) == 8 and all(float(r["success_rate"]) >= 0 for r in rows)
     finally:
-        for process in (worker, scheduler):
+        for process in (worker, scheduler):  # the worker first: without its scheduler it waits to reconnect
             process.terminate()
-        for process in (worker, scheduler):
-            process.wait(timeout=60)
+            try:
+                process.wait(timeout=30)
+            except subprocess.TimeoutExpired:  # Dask's own shutdown, not what this test is about
+                process.kill()
+                process.wait()

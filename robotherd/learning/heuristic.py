@@ -83,8 +83,9 @@ RULES = ("excess", "transport", "rate")
 DEFAULT_RULE = "rate"
 DEFAULT_TRAVEL_COST = 2.0
 """``c``: one move is worth this share of the best cell's gain (module docstring: how it was chosen)."""
-MAX_TABLE_STATES = 4_000_000
-"""The most states ``(n, l)`` :meth:`HeuristicLeader.table` tabulates (a ``(S+1) x M x A`` float64 table)."""
+MAX_TABLE_STATES = 10_000_000
+"""The most states ``(n, l)`` :meth:`HeuristicLeader.table` tabulates (a ``(S+1) x M x A`` float64 table: 400 MB
+with 5 actions; 4x4 N=8 has 7.8 M)."""
 
 
 def rounded_target(target_fractions, n: int) -> np.ndarray:
