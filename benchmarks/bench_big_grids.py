@@ -22,12 +22,12 @@ and the wall seconds of each.
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
 from bench_heuristic import add_setting_arguments, pairs
+from robotherd import cli
 from robotherd.judge.montecarlo import evaluate
 from robotherd.learning.heuristic import HeuristicLeader
 from robotherd.learning.neural.rollouts import network_rollouts
@@ -50,10 +50,10 @@ def _summary(iterations: list[np.ndarray]) -> tuple[float, float, int]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--networks", required=True, help="network names or paths, comma-separated")
     add_setting_arguments(parser)
-    parser.add_argument("--temperature", type=float, default=0.0,
+    parser.add_argument("--temperature", type=cli.non_negative_float, default=0.0,
                         help="the networks' actions: 0 greedy, its walks planned (the default), tau > 0 sampled "
                              "from softmax(logit / tau)")
     args = parser.parse_args()
@@ -63,13 +63,11 @@ def main() -> None:
         if not isinstance(policy, NeuralPolicy):
             parser.error(f"--networks: {name!r} is a table, not a network file")
         networks[name] = policy.network
-    for setting in args.settings.split(","):
-        shape, n = setting.split(":")
-        rows, cols = (int(x) for x in shape.split("x"))
+    for rows, cols, n in args.settings:
         label = f"{rows}x{cols} N={n} TV<={args.tv:g}"
         runs = {"heuristic": []} | {name: [] for name in networks}
         ended = {name: [] for name in runs}
-        for i, task in enumerate(pairs(rows, cols, int(n), args.targets, args.tv, args.beta, args.seed)):
+        for i, task in enumerate(pairs(rows, cols, n, args.targets, args.tv, args.beta, args.seed)):
             start = time.perf_counter()
             result = evaluate(HeuristicLeader(task), task, runs=args.runs, max_iterations=args.max_iterations,
                               seed=args.seed + i)

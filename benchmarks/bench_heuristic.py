@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from robotherd import cli
 from robotherd.chain.graph import grid
 from robotherd.chain.task import HerdingTask
 from robotherd.judge.montecarlo import evaluate
@@ -46,25 +47,37 @@ def pairs(rows: int, cols: int, n: int, count: int, tv: float, beta: float, seed
     return tasks
 
 
+def settings(text: str) -> list[tuple[int, int, int]]:
+    """``"4x4:20,6x6:100"`` -> ``[(4, 4, 20), (6, 6, 100)]``: grids ``RxC`` and swarm sizes N."""
+    parsed = []
+    for item in text.split(","):
+        shape, colon, n = item.partition(":")
+        if not colon:
+            raise argparse.ArgumentTypeError(f"{item!r} is not RxC:N, e.g. 4x4:20")
+        parsed.append((*cli.grid_shape(shape), cli.positive_int(n)))
+    return parsed
+
+
 def add_setting_arguments(parser: argparse.ArgumentParser) -> None:
     """The settings and runs of the big-grid benchmarks (this one and ``bench_big_grids.py``)."""
-    parser.add_argument("--settings", default="4x4:20,6x6:100,8x8:1000")
-    parser.add_argument("--targets", type=int, default=3)
-    parser.add_argument("--runs", type=int, default=1000)
-    parser.add_argument("--tv", type=float, default=0.1)
-    parser.add_argument("--beta", type=float, default=0.1)
-    parser.add_argument("--max-iterations", type=int, default=20_000)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--settings", type=settings, default="4x4:20,6x6:100,8x8:1000",
+                        help="the settings, RxC:N comma-separated: grid and swarm size")
+    parser.add_argument("--targets", type=cli.positive_int, default=3, help="seeded start/target pairs per setting")
+    parser.add_argument("--runs", type=cli.positive_int, default=1000, help="test runs per pair and leader")
+    parser.add_argument("--tv", type=cli.positive_float, default=0.1,
+                        help="the stop rule: TV = 1/2 sum_v |S_v - T_v| <= TV, in (0, 1)")
+    parser.add_argument("--beta", type=cli.positive_float, default=0.1, help="repulsion rate per edge")
+    parser.add_argument("--max-iterations", type=cli.positive_int, default=20_000,
+                        help="iteration cap per run (a run that did not end counts as the cap)")
+    parser.add_argument("--seed", type=cli.non_negative_int, default=0, help="seed of the pairs and the runs")
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.ArgumentParser(description=__doc__.splitlines()[0])
     add_setting_arguments(parser)
     args = parser.parse_args()
-    for setting in args.settings.split(","):
-        shape, n = setting.split(":")
-        rows, cols = (int(x) for x in shape.split("x"))
-        for i, task in enumerate(pairs(rows, cols, int(n), args.targets, args.tv, args.beta, args.seed)):
+    for rows, cols, n in args.settings:
+        for i, task in enumerate(pairs(rows, cols, n, args.targets, args.tv, args.beta, args.seed)):
             start = time.perf_counter()
             result = evaluate(HeuristicLeader(task), task, runs=args.runs, max_iterations=args.max_iterations,
                               seed=args.seed + i)
