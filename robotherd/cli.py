@@ -30,12 +30,12 @@ Work that must stop at a clean point (a training episode) takes the signals with
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import atexit
 import os
 import signal
 import sys
-import _thread
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
