@@ -26,7 +26,7 @@ from robotherd import cli
 from robotherd.chain.graph import grid
 from robotherd.chain.task import HerdingTask
 from robotherd.judge.exact import evaluate_starts
-from robotherd.judge.optimum import solve
+from robotherd.judge.optimum import check_solve_size, solve
 from robotherd.judge.pairs import pair_task, sample_pairs
 from robotherd.learning.heuristic import HeuristicLeader
 
@@ -41,16 +41,23 @@ def main() -> None:
     parser.add_argument("--cap", type=cli.positive_int, default=3000, help="the heuristic's iteration cap c")
     parser.add_argument("--seed", type=cli.non_negative_int, default=0, help="the seed that draws the target")
     args = parser.parse_args()
+    try:
+        measure(args)
+    except ValueError as error:  # a setting over the solver's or the heuristic table's size, bad rates or TV
+        parser.error(str(error))
+
+
+def measure(args) -> None:
+    """Draw the target, then print the heuristic's figures, the optimum's and their ratio (module docstring)."""
     rows, cols = args.grid
     m, n = rows * cols, args.agents
-    try:
-        task = HerdingTask(grid(rows, cols), args.beta, n, (1.0,) + (0.0,) * (m - 1), (1 / m,) * m, D=n, tv=args.tv)
-    except ValueError as error:
-        parser.error(str(error))
+    task = HerdingTask(grid(rows, cols), args.beta, n, (1.0,) + (0.0,) * (m - 1), (1 / m,) * m, D=n, tv=args.tv)
+    check_solve_size(task)  # before the compositions are built
     starts, goals = sample_pairs(task, "all", seed=args.seed, targets=1)
     goal_task = pair_task(task, int(goals[0]))
-    print(f"{rows}x{cols} N={n} TV<={args.tv:g} beta={args.beta:g}: target {np.rint(goal_task.target_fractions * n).astype(int).tolist()} "
-          f"(robots), {starts.size:,} starts", flush=True)
+    print(f"{rows}x{cols} N={n} TV<={args.tv:g} beta={args.beta:g}: target "
+          f"{np.rint(goal_task.target_fractions * n).astype(int).tolist()} (robots), {starts.size:,} starts",
+          flush=True)
     start = time.perf_counter()
     heuristic = HeuristicLeader(goal_task).table()
     figures = evaluate_starts(heuristic, heuristic.task, cap=args.cap)
@@ -63,7 +70,6 @@ def main() -> None:
     optimum = solve(goal_task).values[starts].mean()
     print(f"optimum: mean E*[T] {optimum:.4f}; {time.perf_counter() - start:.0f} s")
     print(f"the optimum over the heuristic (means over the pairs): in [{optimum / bound:.4f}, {optimum / capped:.4f}]")
-
 
 if __name__ == "__main__":
     main()
