@@ -24,8 +24,8 @@ the policy file records ``goal_conditioned`` and ``python -m robotherd.evaluate 
 N and target, PPO with action masks on the count chain in JAX; the optional extra ``neural``): it needs
 ``--target any``; ``--D`` is then the resolution of the targets drawn (``g / D``), ``--max-iterations`` the
 iterations per episode at most, ``--mix 3x3:10`` adds settings trained on by the same network, and ``--envs``,
-``--rollout``, ``--updates``, ``--epochs``, ``--minibatches``, ``--hidden``, ``--rounds``, ``--learning-rate``,
-``--gamma``, ``--entropy``, ``--shaping``, ``--near-starts`` set the learner
+``--rollout``, ``--updates``, ``--epochs``, ``--minibatches``, ``--hidden``, ``--rounds``, ``--fields``,
+``--learning-rate``, ``--gamma``, ``--entropy``, ``--shaping``, ``--near-starts`` set the learner
 (:class:`robotherd.learning.neural.config.PPOConfig`). ``--curve FILE.csv`` (``--plot``: FILE.png) writes its
 learning curve. SIGINT or SIGTERM stops it between two calls and writes the run so far (parameters, Adam's
 state, the episodes, the key, the updates done: :mod:`robotherd.learning.neural.checkpoint`) as
@@ -185,6 +185,8 @@ def _parser() -> cli.ArgumentParser:
     net.add_argument("--hidden", type=cli.positive_int, default=NetworkConfig.hidden, help="hidden width H")
     net.add_argument("--rounds", type=cli.positive_int, default=NetworkConfig.rounds,
                      help="rounds of message passing")
+    net.add_argument("--fields", action="store_true",
+                     help="add the distance fields to the inputs (robotherd.learning.neural.network)")
     net.add_argument("--learning-rate", type=cli.positive_float, default=ppo.learning_rate,
                      help="Adam's step size at the start (falls linearly to 0)")
     net.add_argument("--entropy", type=cli.probability, default=ppo.entropy, help="entropy bonus")
@@ -247,7 +249,7 @@ def _main_network(args) -> int:
                        minibatches=args.minibatches, learning_rate=args.learning_rate,
                        gamma=PPOConfig.gamma if args.gamma is None else args.gamma, entropy=args.entropy,
                        shaping=args.shaping, near_starts=args.near_starts, seed=args.seed)
-    network_config = NetworkConfig(args.hidden, args.rounds)
+    network_config = NetworkConfig(args.hidden, args.rounds, args.fields)
     files.check_output(args.out, "--out", (".npz",))
     if args.curve is not None:
         files.check_output(args.curve, "--curve", (".csv",))

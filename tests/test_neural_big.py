@@ -14,7 +14,7 @@ from robotherd.judge.exact import evaluate_exact
 from robotherd.judge.montecarlo import evaluate
 from robotherd.learning.neural.env_jax import EnvSpec, EnvState, JaxChain
 from robotherd.learning.neural.files import load_network
-from robotherd.learning.neural.network import GraphArrays, apply, observe
+from robotherd.learning.neural.network import FEATURES, GraphArrays, NetworkConfig, apply, features, observe
 from robotherd.learning.neural.rollouts import network_rollouts
 from robotherd.learning.policy import load_policy
 
@@ -142,6 +142,40 @@ def test_a_network_runs_on_a_grid_it_was_not_trained_on():
                           jnp.asarray(leaders), net.config, GraphArrays.of(g).to(jnp), jnp)
     numpy_actions = [net.act(c, int(l), target=t)[0] for c, l, t in zip(counts, leaders, targets)]
     np.testing.assert_array_equal(np.argmax(np.asarray(jax_logits), axis=1), numpy_actions)
+
+
+def test_the_distance_fields_see_the_far_side_of_an_asymmetric_grid():
+    """The three distance fields on a 3x5 grid, written out from Manhattan distances (a grid's shortest paths):
+    robots piled in two cells, the target elsewhere, each field's cell-by-cell maximum and the leader's closeness;
+    numpy and JAX alike, and the first features unchanged by the fields. (A field's maximum over the wrong axis,
+    or the surplus and deficit swapped, fails.)"""
+    rows, cols = 3, 5
+    g = grid(rows, cols)
+    m = rows * cols
+    counts = np.zeros((2, m), np.int64)
+    counts[0, [0, 3]] = 6, 2  # 8 robots, 6 of them in the top-left corner
+    counts[1, [14, 7]] = 5, 3
+    target = np.zeros((2, m))
+    target[0, [14, 10]] = 0.75, 0.25
+    target[1, [0, 1]] = 0.5, 0.5
+    leader = np.array([4, 10])
+    expected = np.zeros((2, m, 3))
+    for b in range(2):
+        s = counts[b] / 8
+        for v in range(m):
+            close = [1 / (1 + abs(v // cols - u // cols) + abs(v % cols - u % cols)) for u in range(m)]
+            expected[b, v] = (close[leader[b]],
+                              np.log1p(max(close[u] * m * max(s[u] - target[b, u], 0) for u in range(m))),
+                              np.log1p(max(close[u] * m * max(target[b, u] - s[u], 0) for u in range(m))))
+    arrays = GraphArrays.of(g)
+    for xp, graph in ((np, arrays), (jnp, arrays.to(jnp))):
+        x = np.asarray(features(xp.asarray(counts), xp.asarray(leader), xp.asarray(target), xp.full(2, 8), False,
+                                0.0025, graph, xp, 0.1, fields=True))
+        assert x.shape == (2, m, NetworkConfig(fields=True).features) == (2, m, FEATURES + 3)
+        np.testing.assert_allclose(x[:, :, FEATURES:], expected, rtol=1e-6)
+        plain = features(xp.asarray(counts), xp.asarray(leader), xp.asarray(target), xp.full(2, 8), False, 0.0025,
+                         graph, xp, 0.1)
+        np.testing.assert_array_equal(x[:, :, :FEATURES], np.asarray(plain))
 
 
 def test_a_network_keeps_the_tv_rule_of_its_setting_in_its_tables():

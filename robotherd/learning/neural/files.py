@@ -4,7 +4,7 @@ A network file ``NAME.npz`` (numpy's zip format, compressed, read with ``allow_p
 
 * one float32 array per parameter, named as :data:`robotherd.learning.neural.network.PARAMETERS`;
 * ``metadata``: one JSON string, with ``format`` ``"robotherd-network"``, ``format_version`` 1, ``algorithm``
-  (``ppo``), ``network`` (:class:`NetworkConfig`: hidden, rounds), ``task`` (:meth:`HerdingTask.to_dict`: the
+  (``ppo``), ``network`` (:class:`NetworkConfig`: hidden, rounds, fields; a file without fields has none), ``task`` (:meth:`HerdingTask.to_dict`: the
   default setting the network is run in; its D is the resolution of the targets the pairs evaluation draws, the
   network itself reads fractions), ``training`` (the learner's settings, the settings trained on, steps, seconds,
   the learning curve), ``params_sha256`` (sha256 of the parameters' little-endian float32 bytes in
@@ -33,8 +33,7 @@ from robotherd._version import __version__
 from robotherd.chain.compositions import LevelIndex
 from robotherd.chain.task import HerdingTask, task_from_dict
 from robotherd.files import NPZ_READ_ERRORS, atomic_savez
-from robotherd.learning.neural.network import (FEATURES, PARAMETERS, GraphArrays, NetworkConfig, apply,
-                                               observe)
+from robotherd.learning.neural.network import PARAMETERS, GraphArrays, NetworkConfig, apply, observe
 from robotherd.learning.neural.walks import walk_actions
 
 __all__ = ["NETWORK_ALGORITHMS", "NETWORK_FORMAT", "Network", "load_network", "params_sha256", "save_network"]
@@ -56,7 +55,7 @@ def params_sha256(params: dict) -> str:
 
 def _shapes(config: NetworkConfig) -> dict[str, tuple[int, ...]]:
     h = config.hidden
-    return {"encode_w": (FEATURES, h), "encode_b": (h,), "round_w1": (3 * h, h), "round_b1": (h,),
+    return {"encode_w": (config.features, h), "encode_b": (h,), "round_w1": (3 * h, h), "round_b1": (h,),
             "round_w2": (h, h), "round_b2": (h,), "policy_w": (3 * h + 1, h), "policy_b": (h,),
             "policy_out_w": (h,), "policy_out_b": (), "value_w": (2 * h, h), "value_b": (h,), "value_out_w": (h,),
             "value_out_b": ()}
@@ -101,7 +100,7 @@ class Network:
         counts = np.asarray(counts)
         n = counts.sum(axis=1)
         x, mask = observe(counts, np.asarray(leader), np.asarray(target), n, self.task.exact, float(self.task.mu),
-                          self._graph, tv=self.task.tv)
+                          self._graph, tv=self.task.tv, fields=self.config.fields)
         return apply(self.params, x, mask, np.asarray(leader), self.config, self._graph)[0]
 
     def act(self, counts, leader: int, rng: np.random.Generator | None = None, epsilon: float = 0.0,

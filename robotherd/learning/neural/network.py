@@ -15,6 +15,17 @@ excess in robots, which decides an exact target); the last four are the same at 
 0) / 4, 0, 1)``, the misplaced robots; ``TV <= tv``: ``clip(log10(max(TV, 1e-6) / tv), -2, 2) / 2``; ``MSE < mu``:
 ``clip(log10(MSE / mu), -2, 2) / 2``), whether the target is exact, and ``1 / sqrt(N)``.
 
+With :attr:`NetworkConfig.fields` three *distance fields* follow (F = 15), with ``d(v, u)`` the graph's
+shortest-path distance in moves and ``c(v, u) = 1 / (1 + d(v, u))`` its closeness::
+
+    c(l, v),   log(1 + max_u c(v, u) M (s_u - T_u)^+),   log(1 + max_u c(v, u) M (T_u - s_u)^+)
+
+how near the leader is, and the largest surplus and the largest deficit seen from ``v``, each discounted by its
+distance. Message passing sees ``L`` moves away and the mean over the whole graph; the fields carry the far side of
+a big grid, so that the vertex an action leads to knows whether it is nearer a cell to empty (``c`` is in (0, 1]
+on every graph, so the fields read alike on grids bigger than those trained on). They use only the graph and the
+fractions the network reads, no model of the swarm.
+
 Network, hidden width H, ``L`` rounds (one set of round weights shared by every round), ``relu(x) = max(x, 0)``,
 ``norm`` a layer normalization without parameters (``(h - mean h) / sqrt(var h + 1e-5)`` over the H features)::
 
@@ -47,11 +58,13 @@ import numpy as np
 
 from robotherd.chain.graph import Graph
 
-__all__ = ["FEATURES", "PARAMETERS", "GraphArrays", "NetworkConfig", "apply", "features", "init_params",
-           "observe"]
+__all__ = ["FEATURES", "FIELDS", "PARAMETERS", "GraphArrays", "NetworkConfig", "apply", "features",
+           "init_params", "observe"]
 
 FEATURES = 12
-"""Features per vertex (the module docstring's ``x_v``)."""
+"""Features per vertex (the module docstring's ``x_v``) without the distance fields."""
+FIELDS = 3
+"""Features the distance fields add (:attr:`NetworkConfig.fields`)."""
 PARAMETERS = ("encode_w", "encode_b", "round_w1", "round_b1", "round_w2", "round_b2", "policy_w", "policy_b",
               "policy_out_w", "policy_out_b", "value_w", "value_b", "value_out_w", "value_out_b")
 """The parameter names, in order."""
@@ -64,13 +77,22 @@ class NetworkConfig:
     Attributes:
         hidden: H, the width of every vertex's state and of the heads.
         rounds: L, the rounds of message passing (one set of weights for all).
+        fields: whether the inputs include the distance fields (module docstring); files written before them have
+            none.
     """
 
     hidden: int = 32
     rounds: int = 2
+    fields: bool = False
+
+    @property
+    def features(self) -> int:
+        """F, the features per vertex."""
+        return FEATURES + FIELDS * self.fields
 
     def to_dict(self) -> dict:
-        return {"hidden": self.hidden, "rounds": self.rounds}
+        """The shape as metadata; ``fields`` only where set, so that the records written before it still match."""
+        return {"hidden": self.hidden, "rounds": self.rounds} | ({"fields": True} if self.fields else {})
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,12 +105,14 @@ class GraphArrays:
         mean_over_neighbours: ``(M, M)`` float32, ``1 / deg_v`` at ``(v, u)`` for ``u`` in ``N(v)``, else 0:
             ``m_v = sum_u mean_over_neighbours[v, u] h_u``.
         degree: ``(M,)`` float32, ``deg_v``.
+        closeness: ``(M, M)`` float32, ``c(v, u) = 1 / (1 + d(v, u))`` (the distance fields').
     """
 
     move: np.ndarray
     valid: np.ndarray
     mean_over_neighbours: np.ndarray
     degree: np.ndarray
+    closeness: np.ndarray
 
     @classmethod
     def of(cls, graph: Graph) -> GraphArrays:
@@ -97,7 +121,8 @@ class GraphArrays:
         for v, nbrs in enumerate(graph.neighbours):
             mean[v, list(nbrs)] = 1.0 / len(nbrs)
         degree = np.array([len(n) for n in graph.neighbours], dtype=np.float32)
-        return cls(graph.move.astype(np.int32), np.array(graph.valid), mean, degree)
+        closeness = (1.0 / (1.0 + graph.shortest_paths[0])).astype(np.float32)
+        return cls(graph.move.astype(np.int32), np.array(graph.valid), mean, degree, closeness)
 
     @property
     def stay(self) -> int:
@@ -106,7 +131,7 @@ class GraphArrays:
     def to(self, xp) -> GraphArrays:
         """The same arrays in the array module ``xp`` (``jax.numpy`` indexes only with its own arrays)."""
         return GraphArrays(*(xp.asarray(a) for a in (self.move, self.valid, self.mean_over_neighbours,
-                                                      self.degree)))
+                                                      self.degree, self.closeness)))
 
 
 def init_params(key, config: NetworkConfig) -> dict:
@@ -115,7 +140,7 @@ def init_params(key, config: NetworkConfig) -> dict:
     import jax  # the neural extra, imported where it is needed
 
     h = config.hidden
-    shapes = {"encode_w": (FEATURES, h), "round_w1": (3 * h, h), "round_w2": (h, h), "policy_w": (3 * h + 1, h),
+    shapes = {"encode_w": (config.features, h), "round_w1": (3 * h, h), "round_w2": (h, h), "policy_w": (3 * h + 1, h),
               "policy_out_w": (h,), "value_w": (2 * h, h), "value_out_w": (h,)}
     scale = {"policy_out_w": 0.01, "value_out_w": 0.1}
     keys = dict(zip(shapes, jax.random.split(key, len(shapes))))
@@ -130,19 +155,20 @@ def init_params(key, config: NetworkConfig) -> dict:
     return params
 
 
-def observe(counts, leader, target, n_agents, exact, mu, graph: GraphArrays, xp=np, tv=None):
+def observe(counts, leader, target, n_agents, exact, mu, graph: GraphArrays, xp=np, tv=None, fields=False):
     """``(features, mask)`` of a batch: ``counts`` ``(B, M)``, ``leader`` ``(B,)`` int, ``target`` ``(B, M)``
     fractions, ``n_agents`` ``(B,)``, ``exact`` bool (one for the batch), ``mu`` float, ``tv`` the TV threshold or
-    None (the terminal rule: exact, else ``TV <= tv``, else ``MSE < mu``). ``features`` is ``(B, M, F)`` float32
-    (:func:`features`), ``mask`` ``(B, A)`` bool, the actions ``A_l`` (module docstring)."""
-    x = features(counts, leader, target, n_agents, exact, mu, graph, xp, tv)
+    None (the terminal rule: exact, else ``TV <= tv``, else ``MSE < mu``), ``fields`` whether to add the distance
+    fields. ``features`` is ``(B, M, F)`` float32 (:func:`features`), ``mask`` ``(B, A)`` bool, the actions ``A_l``
+    (module docstring)."""
+    x = features(counts, leader, target, n_agents, exact, mu, graph, xp, tv, fields)
     mask = graph.valid[leader]
     here = xp.take_along_axis(counts, leader[:, None], axis=1)[:, 0]
     stay = xp.arange(mask.shape[1]) == graph.stay
     return x, mask & ~(stay[None, :] & (here == 0)[:, None])
 
 
-def features(counts, leader, target, n_agents, exact, mu, graph: GraphArrays, xp=np, tv=None):
+def features(counts, leader, target, n_agents, exact, mu, graph: GraphArrays, xp=np, tv=None, fields=False):
     """``(B, M, F)`` float32: the module docstring's ``x_v`` for a batch (arguments of :func:`observe`)."""
     counts = counts.astype(xp.float32)
     n = xp.asarray(n_agents).astype(xp.float32)[:, None]
@@ -164,7 +190,13 @@ def features(counts, leader, target, n_agents, exact, mu, graph: GraphArrays, xp
     local = [m * s, m * target, m * diff, xp.clip(excess, -4.0, 4.0) / 4.0, leader_here,
              (counts == 0).astype(xp.float32), ones * (graph.degree[None, :] / 4.0), diff]
     shared = [variation, distance, xp.full(variation.shape, float(exact), dtype=xp.float32), 1.0 / xp.sqrt(n[:, 0])]
-    return xp.stack(local + [ones * g[:, None] for g in shared], axis=2).astype(xp.float32)
+    columns = local + [ones * g[:, None] for g in shared]
+    if fields:
+        near = graph.closeness[None, :, :]  # (1, M, M): c(v, u)
+        surplus = (near * (m * xp.maximum(diff, 0.0))[:, None, :]).max(axis=2)
+        deficit = (near * (m * xp.maximum(-diff, 0.0))[:, None, :]).max(axis=2)
+        columns += [graph.closeness[leader], xp.log1p(surplus), xp.log1p(deficit)]
+    return xp.stack(columns, axis=2).astype(xp.float32)
 
 
 def _norm(h, xp):

@@ -85,7 +85,7 @@ def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfi
 
     def policy(params, state):
         x, mask = observe(state.counts, state.leader, chain.target(state), state.n_agents, spec.exact, mu, graph,
-                          jnp, spec.tv)
+                          jnp, spec.tv, network.fields)
         logits, value = apply(params, x, mask, state.leader, network, graph, jnp)
         return x, mask, logits, value
 

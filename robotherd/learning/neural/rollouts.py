@@ -74,7 +74,8 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: fl
     dist = jnp.asarray(spec.graph.shortest_paths[0]) if planned else None
 
     def policy_logits(counts, leader, target, n_agents):
-        x, mask = observe(counts, leader, target, n_agents, spec.exact, spec.mu, graph, jnp, spec.tv)
+        x, mask = observe(counts, leader, target, n_agents, spec.exact, spec.mu, graph, jnp, spec.tv,
+                          network.config.fields)
         return apply(params, x, mask, leader, network.config, graph, jnp)[0]
 
     def plan_rows(state, rows):
