@@ -148,7 +148,8 @@ def test_the_distance_fields_see_the_far_side_of_an_asymmetric_grid():
     """The three distance fields on a 3x5 grid, written out from Manhattan distances (a grid's shortest paths):
     robots piled in two cells, the target elsewhere, each field's cell-by-cell maximum and the leader's closeness;
     numpy and JAX alike, and the first features unchanged by the fields. (A field's maximum over the wrong axis,
-    or the surplus and deficit swapped, fails.)"""
+    or the surplus and deficit swapped, fails.) The shipped network with the fields (neural-mixed-fields) has
+    their encoder and acts alike in JAX and numpy on this grid, which it never saw."""
     rows, cols = 3, 5
     g = grid(rows, cols)
     m = rows * cols
@@ -176,6 +177,20 @@ def test_the_distance_fields_see_the_far_side_of_an_asymmetric_grid():
         plain = features(xp.asarray(counts), xp.asarray(leader), xp.asarray(target), xp.full(2, 8), False, 0.0025,
                          graph, xp, 0.1)
         np.testing.assert_array_equal(x[:, :, :FEATURES], np.asarray(plain))
+    net = load_network(ROOT / "robotherd" / "policies" / "neural-mixed-fields.npz")
+    assert net.config.fields and net.params["encode_w"].shape[0] == FEATURES + 3
+    task = HerdingTask(g, 0.1, 8, tuple(counts[0] / 8), tuple(target[0]), 4, 0.0025, False, 0.1)
+    net = net.with_task(task).with_planning(False)
+    rng = np.random.default_rng(4)
+    states = rng.multinomial(8, np.full(m, 1 / m), size=32)
+    leaders = rng.integers(m, size=32)
+    goals = rng.multinomial(4, np.full(m, 1 / m), size=32)
+    jax_logits, _ = apply({k: jnp.asarray(v) for k, v in net.params.items()},
+                          *observe(jnp.asarray(states), jnp.asarray(leaders), jnp.asarray(goals / 4.0), jnp.full(32, 8),
+                                   False, 0.0025, arrays.to(jnp), jnp, 0.1, fields=True),
+                          jnp.asarray(leaders), net.config, arrays.to(jnp), jnp)
+    numpy_actions = [net.act(c, int(l), target=t)[0] for c, l, t in zip(states, leaders, goals)]
+    np.testing.assert_array_equal(np.argmax(np.asarray(jax_logits), axis=1), numpy_actions)
 
 
 def test_a_network_keeps_the_tv_rule_of_its_setting_in_its_tables():
