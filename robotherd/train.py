@@ -26,7 +26,8 @@ N and target, PPO with action masks on the count chain in JAX; the optional extr
 iterations per episode at most, ``--mix 3x3:10`` adds settings trained on by the same network, and ``--envs``,
 ``--rollout``, ``--updates``, ``--epochs``, ``--minibatches``, ``--hidden``, ``--rounds``, ``--fields``,
 ``--learning-rate``, ``--gamma``, ``--entropy``, ``--shaping``, ``--near-starts`` set the learner
-(:class:`robotherd.learning.neural.config.PPOConfig`). ``--curve FILE.csv`` (``--plot``: FILE.png) writes its
+(:class:`robotherd.learning.neural.config.PPOConfig`; a tabular ``--algo`` refuses them but ``--gamma``).
+``--curve FILE.csv`` (``--plot``: FILE.png) writes its
 learning curve. SIGINT or SIGTERM stops it between two calls and writes the run so far (parameters, Adam's
 state, the episodes, the key, the updates done: :mod:`robotherd.learning.neural.checkpoint`) as
 ``x.checkpoint.npz``; ``--resume``, ``--fresh`` and the lock are as below, and a resumed run ends with the network
@@ -80,6 +81,9 @@ _TUNABLE = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "episod
             "alpha_decay", "alpha_min", "q_init", "random_starts", "mask_noops", "plan_moves", "symmetric",
             "commit_stays")
 """The settings a recipe gives and an explicit option overrides."""
+_NETWORK_OPTIONS = ("mix", "envs", "rollout", "updates", "epochs", "minibatches", "hidden", "rounds", "fields",
+                    "learning_rate", "entropy", "shaping", "near_starts")
+"""The options of ``--algo ppo`` alone (the parser's group "network leader")."""
 
 
 def _both(name: str) -> str:
@@ -312,9 +316,14 @@ def _train_network(args: argparse.Namespace, training, checkpoint: Path) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
     if args.algo in NETWORK_ALGORITHMS:
         return _main_network(args)
+    network = [name for name in _NETWORK_OPTIONS if getattr(args, name) != parser.get_default(name)]
+    if network:
+        raise ValueError(f"--{network[0].replace('_', '-')} is for --algo ppo; --algo {args.algo} takes the tabular "
+                         f"options")
     goals = args.target == "any"
     distributions = {"--initial": args.initial} | ({} if goals else {"--target": args.target})
     fractions = {option: cli.as_fractions(values, args.agents, option) for option, values in cli.grid_fractions(

@@ -152,6 +152,15 @@ def test_recipe_with_overrides_and_a_learning_curve(tmp_path):
     assert np.array_equal(load_policy(plain).q, load_policy(out).q)  # the curve does not change the table
 
 
+@pytest.mark.parametrize("option", [["--fields"], ["--rounds", "3"], ["--mix", "3x3:10"]])
+def test_a_network_option_with_a_tabular_algorithm_is_refused(tmp_path, option):
+    """A network option given to --algo sarsa would be ignored: one line naming it, exit 2, nothing written."""
+    out = tmp_path / "p.npz"
+    done = _train("--algo", "sarsa", "--episodes", "10", *option, "--out", str(out))
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1, done.stderr
+    assert f"{option[0]} is for --algo ppo" in done.stderr and not out.exists()
+
+
 @pytest.mark.parametrize("case", ["figure", "checkpoint", "curve_runs"])
 def test_outputs_and_curve_runs_are_checked_before_training(tmp_path, case):
     """Each of these was found only after training (exit 74), or after the first curve segment."""
