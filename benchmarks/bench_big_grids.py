@@ -63,7 +63,7 @@ def main() -> None:
         if not isinstance(policy, NeuralPolicy):
             parser.error(f"--networks: {name!r} is a table, not a network file")
         networks[name] = policy.network
-    for rows, cols, n in args.settings:
+    for (rows, cols), n in args.settings:
         label = f"{rows}x{cols} N={n} TV<={args.tv:g}"
         runs = {"heuristic": []} | {name: [] for name in networks}
         ended = {name: [] for name in runs}

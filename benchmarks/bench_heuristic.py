@@ -47,20 +47,9 @@ def pairs(rows: int, cols: int, n: int, count: int, tv: float, beta: float, seed
     return tasks
 
 
-def settings(text: str) -> list[tuple[int, int, int]]:
-    """``"4x4:20,6x6:100"`` -> ``[(4, 4, 20), (6, 6, 100)]``: grids ``RxC`` and swarm sizes N."""
-    parsed = []
-    for item in text.split(","):
-        shape, colon, n = item.partition(":")
-        if not colon:
-            raise argparse.ArgumentTypeError(f"{item!r} is not RxC:N, e.g. 4x4:20")
-        parsed.append((*cli.grid_shape(shape), cli.positive_int(n)))
-    return parsed
-
-
 def add_setting_arguments(parser: argparse.ArgumentParser) -> None:
     """The settings and runs of the big-grid benchmarks (this one and ``bench_big_grids.py``)."""
-    parser.add_argument("--settings", type=settings, default="4x4:20,6x6:100,8x8:1000",
+    parser.add_argument("--settings", type=cli.grid_settings, default="4x4:20,6x6:100,8x8:1000",
                         help="the settings, RxC:N comma-separated: grid and swarm size")
     parser.add_argument("--targets", type=cli.positive_int, default=3, help="seeded start/target pairs per setting")
     parser.add_argument("--runs", type=cli.positive_int, default=1000, help="test runs per pair and leader")
@@ -76,7 +65,7 @@ def main() -> None:
     parser = cli.ArgumentParser(description=__doc__.splitlines()[0])
     add_setting_arguments(parser)
     args = parser.parse_args()
-    for rows, cols, n in args.settings:
+    for (rows, cols), n in args.settings:
         for i, task in enumerate(pairs(rows, cols, n, args.targets, args.tv, args.beta, args.seed)):
             start = time.perf_counter()
             result = evaluate(HeuristicLeader(task), task, runs=args.runs, max_iterations=args.max_iterations,

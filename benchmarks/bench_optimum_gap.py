@@ -71,5 +71,6 @@ def measure(args) -> None:
     print(f"optimum: mean E*[T] {optimum:.4f}; {time.perf_counter() - start:.0f} s")
     print(f"the optimum over the heuristic (means over the pairs): in [{optimum / bound:.4f}, {optimum / capped:.4f}]")
 
+
 if __name__ == "__main__":
     main()

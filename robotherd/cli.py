@@ -415,6 +415,17 @@ def grid_shape(text: str) -> tuple[int, int]:
     return rows, cols
 
 
+def grid_settings(text: str) -> list[tuple[tuple[int, int], int]]:
+    """``"3x3:10,4x4:20"`` -> ``[((3, 3), 10), ((4, 4), 20)]``: grids ``RxC`` with a swarm size N each."""
+    out = []
+    for part in text.split(","):
+        shape, sep, n = part.strip().partition(":")
+        if not sep:
+            raise argparse.ArgumentTypeError(f"{part.strip()!r} is not RxC:N (e.g. 3x3:10)")
+        out.append((grid_shape(shape), positive_int(n)))
+    return out
+
+
 def grid_fractions(shape: tuple[int, int], given: dict[str, list[float] | None],
                    paper: dict[str, Sequence[float]]) -> dict[str, list[float]]:
     """The distribution options of a command with ``--grid`` (``{"--initial": values or None, ...}``, None where

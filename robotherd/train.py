@@ -179,7 +179,7 @@ def _parser() -> cli.ArgumentParser:
                    help="print one JSON object {steps, episodes, seconds, steps_per_second, out} last")
     net = p.add_argument_group("network leader (--algo ppo)")
     ppo = PPOConfig()
-    net.add_argument("--mix", type=_settings, default=[], metavar="RxC:N[,RxC:N...]",
+    net.add_argument("--mix", type=cli.grid_settings, default=[], metavar="RxC:N[,RxC:N...]",
                      help="more settings the network trains on beside --grid and --agents, in turn")
     net.add_argument("--envs", type=cli.positive_int, default=ppo.envs, help="episodes stepped in parallel")
     net.add_argument("--rollout", type=cli.positive_int, default=ppo.rollout, help="steps per episode per update")
@@ -201,17 +201,6 @@ def _parser() -> cli.ArgumentParser:
                      help="share of the episodes started near their target (each robot of the target's counts moved "
                           "to a random cell with probability up to 0.25), beside the uniform starts")
     return p
-
-
-def _settings(text: str) -> list[tuple[tuple[int, int], int]]:
-    """``RxC:N,...`` as ``[((R, C), N), ...]``."""
-    out = []
-    for part in text.split(","):
-        shape, sep, n = part.strip().partition(":")
-        if not sep:
-            raise argparse.ArgumentTypeError(f"{part.strip()!r} is not RxC:N (e.g. 3x3:10)")
-        out.append((cli.grid_shape(shape), cli.positive_int(n)))
-    return out
 
 
 def _target(text: str) -> list[float] | str:

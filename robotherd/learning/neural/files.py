@@ -4,11 +4,11 @@ A network file ``NAME.npz`` (numpy's zip format, compressed, read with ``allow_p
 
 * one float32 array per parameter, named as :data:`robotherd.learning.neural.network.PARAMETERS`;
 * ``metadata``: one JSON string, with ``format`` ``"robotherd-network"``, ``format_version`` 1, ``algorithm``
-  (``ppo``), ``network`` (:class:`NetworkConfig`: hidden, rounds, fields; a file without fields has none), ``task`` (:meth:`HerdingTask.to_dict`: the
-  default setting the network is run in; its D is the resolution of the targets the pairs evaluation draws, the
-  network itself reads fractions), ``training`` (the learner's settings, the settings trained on, steps, seconds,
-  the learning curve), ``params_sha256`` (sha256 of the parameters' little-endian float32 bytes in
-  :data:`PARAMETERS` order), ``robotherd_version``, ``created`` (UTC, ISO 8601), optional ``evaluation``.
+  (``ppo``), ``network`` (:class:`NetworkConfig`: hidden, rounds, fields; a file without fields has none), ``task``
+  (:meth:`HerdingTask.to_dict`: the default setting the network is run in; its D is the resolution of the targets the
+  pairs evaluation draws, the network itself reads fractions), ``training`` (the learner's settings, the settings
+  trained on, steps, seconds, the learning curve), ``params_sha256`` (sha256 of the parameters' little-endian float32
+  bytes in :data:`PARAMETERS` order), ``robotherd_version``, ``created`` (UTC, ISO 8601), optional ``evaluation``.
 
 :func:`load_network` checks all of it and raises one ``ValueError`` naming the file and the problem;
 :func:`save_network` writes through :func:`robotherd.files.atomic_savez`; :func:`robotherd.learning.policy.load_policy`
