@@ -25,7 +25,7 @@ N and target, PPO with action masks on the count chain in JAX; the optional extr
 ``--target any``; ``--D`` is then the resolution of the targets drawn (``g / D``), ``--max-iterations`` the
 iterations per episode at most, ``--mix 3x3:10`` adds settings trained on by the same network, and ``--envs``,
 ``--rollout``, ``--updates``, ``--epochs``, ``--minibatches``, ``--hidden``, ``--rounds``, ``--fields``,
-``--learning-rate``, ``--gamma``, ``--entropy``, ``--shaping``, ``--near-starts`` set the learner
+``--learning-rate``, ``--gamma``, ``--gae-lambda``, ``--entropy``, ``--shaping``, ``--near-starts`` set the learner
 (:class:`robotherd.learning.neural.config.PPOConfig`; a tabular ``--algo`` refuses them but ``--gamma``).
 ``--curve FILE.csv`` (``--plot``: FILE.png) writes its
 learning curve. SIGINT or SIGTERM stops it between two calls and writes the run so far (parameters, Adam's
@@ -82,7 +82,7 @@ _TUNABLE = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "episod
             "commit_stays")
 """The settings a recipe gives and an explicit option overrides."""
 _NETWORK_OPTIONS = ("mix", "envs", "rollout", "updates", "epochs", "minibatches", "hidden", "rounds", "fields",
-                    "learning_rate", "entropy", "shaping", "near_starts")
+                    "learning_rate", "gae_lambda", "entropy", "shaping", "near_starts")
 """The options of ``--algo ppo`` alone (the parser's group "network leader")."""
 
 
@@ -193,6 +193,8 @@ def _parser() -> cli.ArgumentParser:
                      help="add the distance fields to the inputs (robotherd.learning.neural.network)")
     net.add_argument("--learning-rate", type=cli.positive_float, default=ppo.learning_rate,
                      help="Adam's step size at the start (falls linearly to 0)")
+    net.add_argument("--gae-lambda", type=cli.probability, default=ppo.gae_lambda,
+                     help="lambda of the advantage estimate (GAE: 0 one-step TD, 1 the Monte Carlo return)")
     net.add_argument("--entropy", type=cli.probability, default=ppo.entropy, help="entropy bonus")
     net.add_argument("--shaping", type=cli.probability, default=ppo.shaping,
                      help="k in [0, 1] of the potential -k TV the reward is shaped by (0: none; shaping keeps the "
@@ -240,7 +242,8 @@ def _main_network(args) -> int:
     settings = [neural.Setting(graph, (args.agents,))] + [neural.Setting(grid(*shape), (n,)) for shape, n in args.mix]
     config = PPOConfig(envs=args.envs, rollout=args.rollout, updates=args.updates, epochs=args.epochs,
                        minibatches=args.minibatches, learning_rate=args.learning_rate,
-                       gamma=PPOConfig.gamma if args.gamma is None else args.gamma, entropy=args.entropy,
+                       gamma=PPOConfig.gamma if args.gamma is None else args.gamma, gae_lambda=args.gae_lambda,
+                       entropy=args.entropy,
                        shaping=args.shaping, near_starts=args.near_starts, seed=args.seed)
     network_config = NetworkConfig(args.hidden, args.rounds, args.fields)
     files.check_output(args.out, "--out", (".npz",))
