@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -251,9 +252,14 @@ def recipe_config(recipe: str, **settings) -> TrainConfig:
 
 
 def _schedule(first: float, decay: str, last: float, episodes: int) -> np.ndarray:
+    """``first`` to ``last`` over ``episodes``: linear ``first + (last - first) f`` or exponential ``first (last /
+    first)^f`` at ``f = e / (episodes - 1)``, else constant. The powers are the C library's ``pow`` (``math.pow``),
+    not numpy's ``**``: on CPUs with AVX-512 numpy takes its own vector code for float64 powers, which differs in
+    the last bit, and the same seed would train other tables on other machines."""
     frac = np.arange(episodes, dtype=np.float64) / max(episodes - 1, 1)
     if decay == "linear":
         return first + (last - first) * frac
     if decay == "exponential" and first > 0:
-        return first * (last / first) ** frac
+        ratio = last / first
+        return first * np.fromiter((math.pow(ratio, f) for f in frac.tolist()), np.float64, count=episodes)
     return np.full(episodes, float(first))
