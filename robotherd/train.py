@@ -243,8 +243,7 @@ def _main_network(args) -> int:
     config = PPOConfig(envs=args.envs, rollout=args.rollout, updates=args.updates, epochs=args.epochs,
                        minibatches=args.minibatches, learning_rate=args.learning_rate,
                        gamma=PPOConfig.gamma if args.gamma is None else args.gamma, gae_lambda=args.gae_lambda,
-                       entropy=args.entropy,
-                       shaping=args.shaping, near_starts=args.near_starts, seed=args.seed)
+                       entropy=args.entropy, shaping=args.shaping, near_starts=args.near_starts, seed=args.seed)
     network_config = NetworkConfig(args.hidden, args.rounds, args.fields)
     files.check_output(args.out, "--out", (".npz",))
     if args.curve is not None:
