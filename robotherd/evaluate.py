@@ -5,7 +5,9 @@ policy file, on the setting the flags give (``--grid``, ``--agents``, ``--beta``
 ``--initial``, ``--target``; defaults: 2x2, N = 100, beta 0.1, MSE < 0.0025, the paper's start and target on 2x2),
 with the same methods: ``--method exact`` on its ``D = N`` table, ``--pairs`` over the targets of ``--D``.
 
-``--method montecarlo`` (default) runs the paper's test protocol (:mod:`robotherd.judge.montecarlo`); ``--method
+``--method montecarlo`` (default) runs the paper's test protocol (:mod:`robotherd.judge.montecarlo`) on the leader's
+table; a network leader whose one-target table does not fit (:func:`_tabulates`: 4x4 N=20 has 3.2 G count states)
+acts itself instead, its runs batched in JAX (:func:`robotherd.learning.neural.rollouts.network_rollouts`); ``--method
 exact`` evaluates the greedy policy on the exact chain (:mod:`robotherd.judge.exact`), ``--optimum`` beside the
 optimum (:mod:`robotherd.judge.optimum`); ``--pairs`` judges a goal-conditioned policy over many start/target pairs
 (:mod:`robotherd.judge.pairs`).
@@ -15,13 +17,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 
 from robotherd import cli
 from robotherd.chain.graph import grid
 from robotherd.chain.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 from robotherd.judge.exact import MAX_STUCK_BYTES, check_exact_size, evaluate_exact, exact_bytes, stuck_states
-from robotherd.judge.montecarlo import _CHUNK_RUNS, check_table_fits, evaluate
+from robotherd.judge.montecarlo import _CHUNK_RUNS, EvaluationResult, check_runs, check_table_fits, evaluate
 from robotherd.judge.optimum import check_solve_size, solve
 from robotherd.judge.pairs import evaluate_pairs, summary_line
 from robotherd.learning.heuristic import DEFAULT_RULE, DEFAULT_TRAVEL_COST, RULES, HeuristicLeader
@@ -89,7 +92,8 @@ def _parser() -> cli.ArgumentParser:
                         help="exploration probability (0: greedy)")
     parser.add_argument("--strict", action="store_true", help=cli.STRICT_HELP)
     parser.add_argument("--method", choices=("montecarlo", "exact"),
-                        help="montecarlo: --runs sampled runs; exact: the absorbing chain over (counts, leader) "
+                        help="montecarlo: --runs sampled runs (a network whose one-target table does not fit, "
+                             "such as 4x4 N=20, acts itself, its runs batched in JAX); exact: the absorbing chain over (counts, leader) "
                              "solved for E[min(T, cap)] and P(T <= cap), ties split evenly, no noise "
                              "(robotherd.judge.exact; count states must fit in memory: the 2x2 grid to N=100 and beyond); "
                              "default montecarlo, exact with --pairs")
@@ -167,6 +171,46 @@ def _network_setting(args, policy: NeuralPolicy) -> NeuralPolicy:
     return network
 
 
+def _tabulates(task: HerdingTask) -> bool:
+    """Whether a network's one-target table (its action at every count state at ``D = N`` and leader cell,
+    :meth:`NeuralPolicy.for_target`) is built for the Monte Carlo runs: where its trapped states are counted too
+    (:func:`robotherd.judge.exact.exact_bytes` with ``stuck``, at most :data:`MAX_STUCK_BYTES`) and the counts'
+    level codes fit (:func:`_level_codes_fit`); elsewhere the network acts itself (:func:`_network_runs`)."""
+    return exact_bytes(task, stuck=True) <= MAX_STUCK_BYTES and _level_codes_fit(task)
+
+
+def _level_codes_fit(task: HerdingTask) -> bool:
+    """Whether the count states' level codes at ``D = N`` fit in 62 bits: ``(N + 1)^M < 2^62``."""
+    return (task.n_agents + 1) ** task.n_vertices < 2 ** 62
+
+
+def _network_runs(policy: NeuralPolicy, task: HerdingTask, args, progress: Callable[[int], object]) \
+        -> EvaluationResult:
+    """The test runs of a network whose table does not fit (:func:`_tabulates`), the network acting itself:
+    greedy, its walks planned unless ``--greedy-walks``, batched in JAX. Every run starts from ``task``'s start
+    with the leader uniform over the cells, as :mod:`robotherd.judge.montecarlo`'s do, but the draws are JAX's
+    (:func:`robotherd.learning.neural.rollouts.network_rollouts`), so the same seed gives other runs than the table's
+    would. ``progress(k)`` is called with the runs just finished."""
+    if args.epsilon > 0:
+        raise ValueError(f"--epsilon is {args.epsilon:g}; a network whose table does not fit (N={task.n_agents} on "
+                         f"{task.n_vertices} cells) is evaluated greedy (epsilon 0)")
+    check_runs(args.runs, "--runs")
+    # the neural extra (JAX), imported where it is needed: the other leaders evaluate without it
+    from robotherd.learning.neural.rollouts import network_rollouts
+
+    reported = 0
+
+    def finished(total: int) -> None:
+        nonlocal reported
+        progress(total - reported)
+        reported = total
+
+    start = time.perf_counter()
+    iterations, terminated = network_rollouts(policy.network.with_task(task), task, args.runs, args.max_iterations,
+                                              args.seed, progress=finished)
+    return EvaluationResult.of(iterations, terminated, time.perf_counter() - start)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.targets is not None and args.pairs is None:
@@ -185,8 +229,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.leader is not None:
         return _report(args, policy, policy.task)
     n_agents = args.agents or policy.task.n_agents
+    if isinstance(policy, NeuralPolicy) and args.method == "exact":  # before the table is built
+        check_exact_size(policy.task)
+        if not _level_codes_fit(policy.task):
+            raise ValueError(f"--method exact tabulates the network at every count state: N={n_agents} on "
+                             f"{policy.task.n_vertices} cells gives (N+1)^M = {n_agents + 1}^{policy.task.n_vertices} "
+                             f"level codes, over 62 bits; evaluate by Monte Carlo")
+    acts_itself = isinstance(policy, NeuralPolicy) and args.method == "montecarlo" and not _tabulates(policy.task)
     if args.target is not None:
-        policy = policy.for_target(cli.as_fractions(args.target, n_agents, "--target"))
+        fractions = cli.as_fractions(args.target, n_agents, "--target")
+        policy = policy.with_target(fractions) if acts_itself else policy.for_target(fractions)
     elif policy.goal_conditioned:
         raise ValueError(f"{args.policy!r} is goal-conditioned: give --target T0,T1,... (fractions, multiples of "
                          f"1/{policy.task.D}) or --pairs")
@@ -207,7 +259,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.initial is not None:
         changes["initial"] = tuple(cli.as_fractions(args.initial, n_agents, "--initial"))
     task = dataclasses.replace(base, **changes) if changes else base
-    check_table_fits(policy, task)  # an error before a warning
+    if not acts_itself:
+        check_table_fits(policy, task)  # an error before a warning
     if args.method == "exact":
         check_exact_size(task)  # every size before any of the work
     if args.optimum:
@@ -236,10 +289,15 @@ def _report(args, policy: Policy | HeuristicLeader, task: HerdingTask) -> int:
     else:
         with cli.progress(total=args.runs, unit="runs", desc="test runs",
                           disable=args.runs <= _CHUNK_RUNS) as bar:  # a bar only where it takes a while
-            result = evaluate(policy, task, runs=args.runs, max_iterations=args.max_iterations, seed=args.seed,
-                              epsilon=args.epsilon, progress=bar.update)
+            if isinstance(policy, NeuralPolicy):
+                result = _network_runs(policy, task, args, bar.update)
+            else:
+                result = evaluate(policy, task, runs=args.runs, max_iterations=args.max_iterations, seed=args.seed,
+                                  epsilon=args.epsilon, progress=bar.update)
         if heuristic:
             stuck = 0  # never (robotherd.learning.heuristic)
+        elif isinstance(policy, NeuralPolicy):
+            stuck = None  # its table does not fit (_tabulates)
         else:
             stuck = stuck_states(policy, task) if exact_bytes(task, stuck=True) <= MAX_STUCK_BYTES else None
         half = 1.96 * result.std / result.runs ** 0.5

@@ -40,3 +40,18 @@ def full_folder(tmp_path):
         pytest.skip("a small tmpfs needs root and mount")
     yield folder
     subprocess.run(["umount", str(folder)], check=True)
+
+
+@pytest.fixture()
+def evaluate_cli(capsys):
+    """``python -m robotherd.evaluate ARGV`` in this process: ``evaluate_cli(*argv)`` gives (exit status, stdout,
+    stderr)."""
+    from robotherd import cli
+    from robotherd.evaluate import PROG, main
+
+    def run(*argv):
+        code = cli.run(main, PROG, list(argv))
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return run

@@ -129,47 +129,37 @@ def test_runs_in_chunks_give_the_draws_of_one_call(monkeypatch):
     assert np.array_equal(evaluate("qlearning", runs=50, seed=2).iterations, whole.iterations)
 
 
-def _run(capsys, *argv):
-    """``python -m robotherd.evaluate ARGV`` in this process: (exit status, stdout, stderr)."""
-    from robotherd import cli
-    from robotherd.evaluate import PROG, main
-
-    code = cli.run(main, PROG, list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def test_what_cannot_fit_is_refused_before_it_is_built_and_huge_n_runs_by_monte_carlo(capsys):
+def test_what_cannot_fit_is_refused_before_it_is_built_and_huge_n_runs_by_monte_carlo(evaluate_cli):
     """The exact evaluator's states and the optimum are checked from the numbers (one line, exit 2, the figure
     and the limit); Monte Carlo's cost does not grow with N, so N = 1e9 runs, its stuck states not counted."""
-    code, out, err = _run(capsys, "--policy", "sarsa", "--method", "exact", "--agents", "1000")
+    code, out, err = evaluate_cli("--policy", "sarsa", "--method", "exact", "--agents", "1000")
     assert code == 2 and out == "" and "1.68e+08 count states" in err and "over the limit of 16 GiB" in err
-    code, out, err = _run(capsys, "--policy", "sarsa", "--agents", "1000", "--runs", "1", "--optimum")
+    code, out, err = evaluate_cli("--policy", "sarsa", "--agents", "1000", "--runs", "1", "--optimum")
     assert code == 2 and out == "" and "over the limit of 16 GiB: lower N" in err
-    code, out, err = _run(capsys, "--policy", "sarsa", "--agents", "1000000000", "--runs", "2", "--json")
+    code, out, err = evaluate_cli("--policy", "sarsa", "--agents", "1000000000", "--runs", "2", "--json")
     assert code == 0 and "stuck states not counted" in out and json.loads(out.splitlines()[-1])["stuck_states"] is None
 
 
-def test_initial_and_target_take_fractions_or_counts(capsys):
-    code, counts, _ = _run(capsys, "--policy", "sarsa", "--initial", "4,1,1,4", "--runs", "50", "--json")
+def test_initial_and_target_take_fractions_or_counts(evaluate_cli):
+    code, counts, _ = evaluate_cli("--policy", "sarsa", "--initial", "4,1,1,4", "--runs", "50", "--json")
     assert code == 0
-    code, fractions, _ = _run(capsys, "--policy", "sarsa", "--initial", "0.4,0.1,0.1,0.4", "--runs", "50", "--json")
+    code, fractions, _ = evaluate_cli("--policy", "sarsa", "--initial", "0.4,0.1,0.1,0.4", "--runs", "50", "--json")
     figures = [{k: v for k, v in json.loads(text.splitlines()[-1]).items() if k != "seconds"}
                for text in (counts, fractions)]
     assert code == 0 and figures[0] == figures[1] and counts.splitlines()[0] == fractions.splitlines()[0]
-    code, _, err = _run(capsys, "--policy", "sarsa", "--initial", "4,1,1,5")
+    code, _, err = evaluate_cli("--policy", "sarsa", "--initial", "4,1,1,5")
     assert code == 2 and "give fractions summing to 1, or robot counts summing to N=10" in err
 
 
 @pytest.mark.parametrize("name, message", [("passwd", "is not a policy file: it is not an .npz"),
                                            ("dir", "is a directory"), ("fifo", "is a FIFO")])
-def test_a_policy_path_that_is_no_policy_file_says_what_it_is(tmp_path, capsys, name, message):
+def test_a_policy_path_that_is_no_policy_file_says_what_it_is(tmp_path, evaluate_cli, name, message):
     import os
 
     (tmp_path / "passwd").write_text("root:x:0:0:root:/root:/bin/bash\n")
     (tmp_path / "dir").mkdir()
     os.mkfifo(tmp_path / "fifo")
-    code, _, err = _run(capsys, "--policy", str(tmp_path / name))
+    code, _, err = evaluate_cli("--policy", str(tmp_path / name))
     assert code == 2 and message in err and "pickle" not in err and err.count("\n") == 1
 
 

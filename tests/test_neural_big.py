@@ -1,5 +1,6 @@
 """The neural leader on big grids: the JAX chain's TV rule against the count core's, the batched network runs."""
 
+import json
 from pathlib import Path
 
 import jax
@@ -220,3 +221,37 @@ def test_planned_rollouts_agree_with_the_exact_planned_leader():
     iterations, terminated = network_rollouts(network, task, 256, 1000, seed=3)
     assert terminated.mean() > 0.99
     assert abs(iterations.mean() - exact.mean) < 4 * iterations.std() / np.sqrt(256), (iterations.mean(), exact.mean)
+
+
+@pytest.mark.parametrize("name, shape, n, initial, target, tv", [
+    # 4x4 N=12: 17 M count states, the table and its trapped states' search about 44 GiB, over the 1 GiB limit
+    ("neural-4x4-n20", "4x4", 12, [3, 1, 0, 0, 0, 2, 0, 0, 0, 0, 0, 0, 0, 0, 0, 6],
+     [1, 1, 1, 0, 0, 1, 1, 0, 0, 0, 1, 1, 0, 0, 1, 4], 0.1),
+    # 6x6 N=3: 8,436 count states, but 4^36 level codes, over 62 bits
+    ("neural-mixed-fields", "6x6", 3, [2] + [0] * 34 + [1], [1, 1] + [0] * 33 + [1], 0.3)])
+def test_evaluate_runs_a_network_whose_table_does_not_fit_itself(evaluate_cli, name, shape, n, initial, target,
+                                                                 tv):
+    """``evaluate --policy NET`` by Monte Carlo where the network's one-target table does not fit (too many count
+    states, or level codes over 62 bits): the network acts itself, its runs those of network_rollouts for the same
+    seed, cap and planned walks; --epsilon is refused there in one line, and --method exact by its size or its
+    level codes."""
+    def flags(*more):
+        return ("--policy", name, "--grid", shape, "--agents", str(n), "--tv", str(tv), "--initial",
+                ",".join(map(str, initial)), "--target", ",".join(map(str, target))) + more
+
+    code, out, err = evaluate_cli(*flags("--runs", "40", "--seed", "3", "--max-iterations", "400", "--json"))
+    assert code == 0, err
+    figures = json.loads(out.splitlines()[-1])
+    assert "stuck states not counted" in out and figures["stuck_states"] is None
+    rows, cols = map(int, shape.split("x"))
+    task = HerdingTask(grid(rows, cols), 0.1, n, tuple(np.array(initial) / n), tuple(np.array(target) / n), 20,
+                       0.0025, False, tv)
+    network = load_network(ROOT / "robotherd" / "policies" / f"{name}.npz").with_task(task)
+    iterations, terminated = network_rollouts(network, task, 40, 400, seed=3)
+    assert terminated.mean() > 0.5 and 0 < iterations.mean() < 400
+    assert (figures["mean"], figures["success_rate"], figures["runs"]) == (iterations.mean(), terminated.mean(), 40)
+    code, out, err = evaluate_cli(*flags("--epsilon", "0.1"))
+    assert (code, out) == (2, "") and "--epsilon is 0.1" in err and len(err.splitlines()) == 1
+    code, out, err = evaluate_cli(*flags("--method", "exact"))
+    assert (code, out) == (2, "") and len(err.splitlines()) == 1
+    assert "over the limit of" in err or "over 62 bits" in err

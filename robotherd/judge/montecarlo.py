@@ -69,6 +69,16 @@ class EvaluationResult:
     terminated: np.ndarray = field(repr=False)
     seconds: float = 0.0
 
+    @classmethod
+    def of(cls, iterations: np.ndarray, terminated: np.ndarray, seconds: float) -> EvaluationResult:
+        """The summary of the runs' ``iterations`` (``max_iterations`` for a run that did not end) and
+        ``terminated`` flags, both ``(runs,)``."""
+        iterations = np.asarray(iterations, dtype=np.int64)
+        terminated = np.asarray(terminated, dtype=np.bool_)
+        return cls(mean=float(iterations.mean()), std=float(iterations.std()), median=float(np.median(iterations)),
+                   p90=float(np.percentile(iterations, 90)), success_rate=float(terminated.mean()),
+                   runs=int(iterations.size), iterations=iterations, terminated=terminated, seconds=seconds)
+
     def to_dict(self) -> dict:
         """The summary figures as a JSON-ready dict (no arrays)."""
         return {"mean": self.mean, "std": self.std, "median": self.median, "p90": self.p90,
@@ -174,9 +184,4 @@ def evaluate(policy: Policy | HeuristicLeader | str, task: HerdingTask | None = 
                              arrays, rng, iterations[first:last], terminated[first:last])
         if progress is not None:
             progress(last - first)
-    seconds = time.perf_counter() - start
-    return EvaluationResult(
-        mean=float(iterations.mean()), std=float(iterations.std()), median=float(np.median(iterations)),
-        p90=float(np.percentile(iterations, 90)), success_rate=float(terminated.mean()), runs=int(runs),
-        iterations=iterations, terminated=terminated, seconds=seconds,
-    )
+    return EvaluationResult.of(iterations, terminated, time.perf_counter() - start)

@@ -173,6 +173,11 @@ class Policy:
                              f"{own.tolist()} only (a goal-conditioned policy, trained with --target any, takes "
                              f"any target)")
 
+    def with_target(self, fractions) -> NeuralPolicy:
+        """The same network in the same setting, its task's target ``fractions`` (M values summing to 1), for runs
+        in which the network acts itself (where its table :meth:`for_target` would be too big)."""
+        return NeuralPolicy(self.network.with_task(self.task.with_target(fractions)))
+
     def for_target(self, fractions) -> Policy:
         """The one-target policy of this table for the target ``fractions`` (M values summing to 1, multiples of
         1/D): ``q[goal]`` with the task's target set to them, which every one-target tool (evaluation, exact
@@ -315,6 +320,11 @@ class NeuralPolicy:
     def act(self, counts, leader: int, rng: np.random.Generator | None = None, epsilon: float = 0.0, target=None):
         """:meth:`robotherd.learning.neural.files.Network.act` (:meth:`Policy.act`'s interface)."""
         return self.network.act(counts, leader, rng=rng, epsilon=epsilon, target=target)
+
+    def with_target(self, fractions) -> NeuralPolicy:
+        """The same network in the same setting, its task's target ``fractions`` (M values summing to 1), for runs
+        in which the network acts itself (where its table :meth:`for_target` would be too big)."""
+        return NeuralPolicy(self.network.with_task(self.task.with_target(fractions)))
 
     def for_target(self, fractions) -> Policy:
         """The network's greedy leader towards ``fractions`` (M values summing to 1; whole at N for an exact
