@@ -123,13 +123,13 @@ def _heuristic(args) -> HeuristicLeader:
                 raise ValueError(f"--leader heuristic on the {rows}x{cols} grid needs --{flag} ({m} fractions)")
             setattr(args, flag, list(paper))
     corner = [1.0] + [0.0] * (m - 1)  # --pairs sets the starts and targets; this one is whole at every N
-    initial = args.initial if args.initial is not None else corner
-    target = args.target if args.target is not None else corner
+    n_agents = args.agents if args.agents is not None else 100
+    initial = cli.as_fractions(args.initial, n_agents, "--initial") if args.initial is not None else corner
+    target = cli.as_fractions(args.target, n_agents, "--target") if args.target is not None else corner
     end = {"exact": True} if args.exact else {"tv": args.tv} if args.tv is not None else \
         {"mu": args.mu if args.mu is not None else 0.0025}
-    task = HerdingTask(grid(rows, cols), args.beta if args.beta is not None else 0.1,
-                       args.agents if args.agents is not None else 100, tuple(initial), tuple(target),
-                       args.D if args.D is not None else 10, **end)
+    task = HerdingTask(grid(rows, cols), args.beta if args.beta is not None else 0.1, n_agents, tuple(initial),
+                       tuple(target), args.D if args.D is not None else 10, **end)
     return HeuristicLeader(task, args.rule, args.travel_cost)
 
 

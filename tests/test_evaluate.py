@@ -140,14 +140,20 @@ def test_what_cannot_fit_is_refused_before_it_is_built_and_huge_n_runs_by_monte_
     assert code == 0 and "stuck states not counted" in out and json.loads(out.splitlines()[-1])["stuck_states"] is None
 
 
-def test_initial_and_target_take_fractions_or_counts(evaluate_cli):
-    code, counts, _ = evaluate_cli("--policy", "sarsa", "--initial", "4,1,1,4", "--runs", "50", "--json")
+@pytest.mark.parametrize("leader", [("--policy", "sarsa"),
+                                    ("--leader", "heuristic", "--grid", "2x3", "--agents", "10", "--exact",
+                                     "--target", "0,0,0.5,0,0,0.5")])
+def test_initial_and_target_take_fractions_or_counts(evaluate_cli, leader):
+    """The policy's N (10 for sarsa) or --agents; the heuristic's initial as counts on an asymmetric grid."""
+    counts_flag = "4,1,1,4" if len(leader) == 2 else "4,1,0,0,1,4"
+    fractions_flag = ",".join(f"{int(c) / 10:g}" for c in counts_flag.split(","))
+    code, counts, _ = evaluate_cli(*leader, "--initial", counts_flag, "--runs", "50", "--json")
     assert code == 0
-    code, fractions, _ = evaluate_cli("--policy", "sarsa", "--initial", "0.4,0.1,0.1,0.4", "--runs", "50", "--json")
+    code, fractions, _ = evaluate_cli(*leader, "--initial", fractions_flag, "--runs", "50", "--json")
     figures = [{k: v for k, v in json.loads(text.splitlines()[-1]).items() if k != "seconds"}
                for text in (counts, fractions)]
     assert code == 0 and figures[0] == figures[1] and counts.splitlines()[0] == fractions.splitlines()[0]
-    code, _, err = evaluate_cli("--policy", "sarsa", "--initial", "4,1,1,5")
+    code, _, err = evaluate_cli(*leader, "--initial", counts_flag[:-1] + "5")
     assert code == 2 and "give fractions summing to 1, or robot counts summing to N=10" in err
 
 
