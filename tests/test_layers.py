@@ -41,6 +41,8 @@ LAZY_OWN = {
         "the same: the experiment command checks its options with study.trial before it picks the GL backend",
     ("robotherd.train", "robotherd.learning.neural.train"):
         "it imports jax and optax, the optional extra 'neural', which the tabular training does not need",
+    ("robotherd.evaluate", "robotherd.learning.neural.rollouts"):
+        "it imports jax, the optional extra 'neural', which only the runs of a network whose table does not fit need",
     ("robotherd.train", "robotherd.judge.optimum"):
         "it imports scipy.sparse, which only --plot's line of the optimum needs (a training run's start-up must not)",
 }
