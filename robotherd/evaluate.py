@@ -269,8 +269,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     return _report(args, policy, task)
 
 
-def _report(args, policy: Policy | HeuristicLeader, task: HerdingTask) -> int:
-    """Evaluate ``policy`` on ``task`` by ``--method`` (and ``--optimum``) and print the figures."""
+def _report(args, policy: Policy | NeuralPolicy | HeuristicLeader, task: HerdingTask) -> int:
+    """Evaluate ``policy`` on ``task`` by ``--method`` (and ``--optimum``) and print the figures (a
+    :class:`NeuralPolicy` here is a network whose table does not fit: :func:`_network_runs`)."""
     heuristic = isinstance(policy, HeuristicLeader)
     end = task.rule()
     header = (f"{policy.path or policy}: {policy.algorithm}, {task.graph!r}, N={task.n_agents}, beta={task.beta}, "
