@@ -173,11 +173,6 @@ class Policy:
                              f"{own.tolist()} only (a goal-conditioned policy, trained with --target any, takes "
                              f"any target)")
 
-    def with_target(self, fractions) -> NeuralPolicy:
-        """The same network in the same setting, its task's target ``fractions`` (M values summing to 1), for runs
-        in which the network acts itself (where its table :meth:`for_target` would be too big)."""
-        return NeuralPolicy(self.network.with_task(self.task.with_target(fractions)))
-
     def for_target(self, fractions) -> Policy:
         """The one-target policy of this table for the target ``fractions`` (M values summing to 1, multiples of
         1/D): ``q[goal]`` with the task's target set to them, which every one-target tool (evaluation, exact
