@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable, Sequence
 
 from robotherd import cli
+from robotherd.chain.compositions import level_codes_fit
 from robotherd.chain.graph import grid
 from robotherd.chain.task import PAPER_INITIAL, PAPER_TARGET, HerdingTask
 from robotherd.judge.exact import MAX_STUCK_BYTES, check_exact_size, evaluate_exact, exact_bytes, stuck_states
@@ -175,13 +176,9 @@ def _tabulates(task: HerdingTask) -> bool:
     """Whether a network's one-target table (its action at every count state at ``D = N`` and leader cell,
     :meth:`NeuralPolicy.for_target`) is built for the Monte Carlo runs: where its trapped states are counted too
     (:func:`robotherd.judge.exact.exact_bytes` with ``stuck``, at most :data:`MAX_STUCK_BYTES`) and the counts'
-    level codes fit (:func:`_level_codes_fit`); elsewhere the network acts itself (:func:`_network_runs`)."""
-    return exact_bytes(task, stuck=True) <= MAX_STUCK_BYTES and _level_codes_fit(task)
-
-
-def _level_codes_fit(task: HerdingTask) -> bool:
-    """Whether the count states' level codes at ``D = N`` fit in 62 bits: ``(N + 1)^M < 2^62``."""
-    return (task.n_agents + 1) ** task.n_vertices < 2 ** 62
+    level codes at ``D = N`` fit (:func:`robotherd.chain.compositions.level_codes_fit`); elsewhere the network acts
+    itself (:func:`_network_runs`)."""
+    return exact_bytes(task, stuck=True) <= MAX_STUCK_BYTES and level_codes_fit(task.n_agents, task.n_vertices)
 
 
 def _network_runs(policy: NeuralPolicy, task: HerdingTask, args, progress: Callable[[int], object]) \
@@ -231,7 +228,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     n_agents = args.agents or policy.task.n_agents
     if isinstance(policy, NeuralPolicy) and args.method == "exact":  # before the table is built
         check_exact_size(policy.task)
-        if not _level_codes_fit(policy.task):
+        if not level_codes_fit(n_agents, policy.task.n_vertices):
             raise ValueError(f"--method exact tabulates the network at every count state: N={n_agents} on "
                              f"{policy.task.n_vertices} cells gives (N+1)^M = {n_agents + 1}^{policy.task.n_vertices} "
                              f"level codes, over 62 bits; evaluate by Monte Carlo")

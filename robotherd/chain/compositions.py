@@ -38,8 +38,8 @@ import numpy as np
 DENSE_MAP_LIMIT = 2 ** 20
 """Largest ``(D+1)^M`` for which a :class:`LevelIndex` keeps a dense code-to-row map (8 MB of int64)."""
 
-__all__ = ["DENSE_MAP_LIMIT", "LevelIndex", "all_compositions", "binomials", "count", "level_row", "rank", "ranks",
-           "reachable_off_sum", "unrank"]
+__all__ = ["DENSE_MAP_LIMIT", "LevelIndex", "all_compositions", "binomials", "count", "level_codes_fit", "level_row",
+           "rank", "ranks", "reachable_off_sum", "unrank"]
 
 
 def count(total: int, parts: int) -> int:
@@ -172,12 +172,17 @@ def _off_sum_codes(parts, D, lo, hi, total, strict, out):
     return out[:n_out]
 
 
+def level_codes_fit(D: int, parts: int) -> bool:
+    """Whether the level vectors' codes ``sum_v F_v (D+1)^(M-1-v)`` over ``parts`` cells fit: ``(D+1)^M < 2^62``."""
+    return (D + 1) ** parts < 2 ** 62
+
+
 def reachable_off_sum(D: int, parts: int, n_agents: int | None) -> np.ndarray:
     """Sorted codes ``sum_v F_v (D+1)^(M-1-v)`` (int64) of the level vectors with ``sum F != D`` that the rounding
     ``F_v = floor(D n_v / N + 1/2)`` of some composition of ``N = n_agents`` over ``parts`` cells gives
     (``None``: of some fractions, the mean field)."""
-    if (D + 1) ** parts >= 2 ** 62:
-        largest = next(d for d in range(D, 0, -1) if (d + 1) ** parts < 2 ** 62) if 2 ** parts < 2 ** 62 else 0
+    if not level_codes_fit(D, parts):
+        largest = next(d for d in range(D, 0, -1) if level_codes_fit(d, parts)) if level_codes_fit(1, parts) else 0
         remedy = f"lower D to {largest} or less" if largest else "use a graph of fewer than 62 vertices"
         raise ValueError(f"D={D} on M={parts} vertices gives (D+1)^M = {D + 1}^{parts} level codes, over the 64 bits "
                          f"of a code: {remedy}")
