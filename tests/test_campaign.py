@@ -17,7 +17,8 @@ from robotherd.study.campaign import parse_seeds, read_runs, seeds_text, summari
 
 FAST = ["--policy", "sarsa", "--max-iterations", "3"]
 ROOT = Path(__file__).resolve().parents[1]
-_ENV = os.environ | {"PYTHONPATH": str(ROOT)}  # the workers import this checkout
+_ENV = os.environ | {"PYTHONPATH": str(ROOT),  # the workers import this checkout
+                     "PYTHONFAULTHANDLER": "1"}  # a crash prints its Python stack into the stderr the asserts show
 
 
 def _lines(folder: Path) -> list[dict]:
