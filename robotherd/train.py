@@ -25,7 +25,8 @@ N and target, PPO with action masks on the count chain in JAX; the optional extr
 ``--target any``; ``--D`` is then the resolution of the targets drawn (``g / D``), ``--max-iterations`` the
 iterations per episode at most, ``--mix 3x3:10`` adds settings trained on by the same network, and ``--envs``,
 ``--rollout``, ``--updates``, ``--epochs``, ``--minibatches``, ``--hidden``, ``--rounds``, ``--fields``,
-``--learning-rate``, ``--gamma``, ``--gae-lambda``, ``--entropy``, ``--shaping``, ``--near-starts`` set the learner
+``--learning-rate``, ``--gamma``, ``--gae-lambda``, ``--entropy``, ``--shaping``, ``--potential``,
+``--near-starts`` set the learner
 (:class:`robotherd.learning.neural.config.PPOConfig`; a tabular ``--algo`` refuses them but ``--gamma``).
 ``--curve FILE.csv`` (``--plot``: FILE.png) writes its
 learning curve. SIGINT or SIGTERM stops it between two calls and writes the run so far (parameters, Adam's
@@ -64,7 +65,7 @@ from robotherd.chain.task import PAPER_INITIAL, PAPER_TARGET, REWARDS, HerdingTa
 from robotherd.judge.curves import curve_png, curve_point, plot_png, write_curve
 from robotherd.judge.montecarlo import check_runs
 from robotherd.learning.goal import GOAL_SETTINGS, default_target, new_goal_state, train_goals
-from robotherd.learning.neural.config import MAX_STEPS, PPOConfig
+from robotherd.learning.neural.config import MAX_STEPS, POTENTIALS, PPOConfig
 from robotherd.learning.neural.files import NETWORK_ALGORITHMS, save_network
 from robotherd.learning.neural.network import NetworkConfig
 from robotherd.learning.policy import save_policy
@@ -82,7 +83,7 @@ _TUNABLE = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "episod
             "commit_stays")
 """The settings a recipe gives and an explicit option overrides."""
 _NETWORK_OPTIONS = ("mix", "envs", "rollout", "updates", "epochs", "minibatches", "hidden", "rounds", "fields",
-                    "learning_rate", "gae_lambda", "entropy", "shaping", "near_starts")
+                    "learning_rate", "gae_lambda", "entropy", "shaping", "potential", "near_starts")
 """The options of ``--algo ppo`` alone (the parser's group "network leader")."""
 
 
@@ -197,8 +198,11 @@ def _parser() -> cli.ArgumentParser:
                      help="lambda of the advantage estimate (GAE: 0 one-step TD, 1 the Monte Carlo return)")
     net.add_argument("--entropy", type=cli.probability, default=ppo.entropy, help="entropy bonus")
     net.add_argument("--shaping", type=cli.probability, default=ppo.shaping,
-                     help="k in [0, 1] of the potential -k TV the reward is shaped by (0: none; shaping keeps the "
+                     help="k in [0, 1] of the potential -k P the reward is shaped by (0: none; shaping keeps the "
                           "optimal policies)")
+    net.add_argument("--potential", choices=POTENTIALS, default=ppo.potential,
+                     help="P of --shaping: tv, the total variation to the target, or transport, the robots' share "
+                          "times the moves still to make (robotherd.learning.neural.env_jax)")
     net.add_argument("--near-starts", type=cli.probability, default=ppo.near_starts,
                      help="share of the episodes started near their target (each robot of the target's counts moved "
                           "to a random cell with probability up to 0.25), beside the uniform starts")
@@ -243,7 +247,8 @@ def _main_network(args) -> int:
     config = PPOConfig(envs=args.envs, rollout=args.rollout, updates=args.updates, epochs=args.epochs,
                        minibatches=args.minibatches, learning_rate=args.learning_rate,
                        gamma=PPOConfig.gamma if args.gamma is None else args.gamma, gae_lambda=args.gae_lambda,
-                       entropy=args.entropy, shaping=args.shaping, near_starts=args.near_starts, seed=args.seed)
+                       entropy=args.entropy, shaping=args.shaping, potential=args.potential,
+                       near_starts=args.near_starts, seed=args.seed)
     network_config = NetworkConfig(args.hidden, args.rounds, args.fields)
     files.check_output(args.out, "--out", (".npz",))
     if args.curve is not None:

@@ -156,6 +156,19 @@ def test_same_seed_same_network(trained):
     assert not np.array_equal(other.params["round_w1"], network.params["round_w1"])
 
 
+def test_the_reward_is_shaped_by_the_potential_asked_for():
+    """The same short run shaped by the total variation and by the transport bound: different networks (on 2x3,
+    where robots pass through cells on target, the two potentials differ); an unknown potential is refused."""
+    task = _task(2, 3, 10, target=(0.0, 0.0, 0.5, 0.0, 0.0, 0.5), initial=(1.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    short = SHORT.to_dict() | {"updates": 10, "shaping": 0.5}
+    tv, transport = (train_network(task, [Setting(grid(2, 3), (10,))], NetworkConfig(8, 2),
+                                   PPOConfig(**(short | {"potential": potential})), 200)[0]
+                     for potential in ("tv", "transport"))
+    assert not np.array_equal(tv.params["round_w1"], transport.params["round_w1"])
+    with pytest.raises(ValueError, match="potential is 'emd'; it must be one of tv, transport"):
+        PPOConfig(potential="emd")
+
+
 def test_a_stopped_and_resumed_run_ends_with_the_network_of_a_run_through(trained, tmp_path):
     """Stopped after its first call (of 3), written, read back into a fresh run and trained on: the same
     parameters bit for bit and the same curve's steps; a checkpoint is read only by the run that made it."""
@@ -296,13 +309,15 @@ def test_the_commands_train_evaluate_and_run_a_network(tmp_path):
     python = [sys.executable, "-m"]
     done = subprocess.run(python + ["robotherd.train", "--algo", "ppo", "--agents", "10", "--exact", "--target",
                                     "any", "--envs", "16", "--rollout", "8", "--updates", "2", "--hidden", "8",
-                                    "--fields", "--gae-lambda", "0.9", "--out", str(out), "--curve",
+                                    "--fields", "--gae-lambda", "0.9", "--shaping", "0.5", "--potential",
+                                    "transport", "--out", str(out), "--curve",
                                     str(tmp_path / "c.csv"), "--plot", "--quiet"],
                           capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "c.png").stat().st_size > 1000 and out.is_file()
     assert load_network(out).config == NetworkConfig(8, 2, fields=True)
-    assert load_network(out).metadata["training"]["gae_lambda"] == 0.9
+    training = load_network(out).metadata["training"]
+    assert (training["gae_lambda"], training["shaping"], training["potential"]) == (0.9, 0.5, "transport")
     run = subprocess.run(python + ["robotherd.evaluate", "--policy", str(out), "--grid", "2x3", "--agents", "6",
                                    "--initial", "1,0,0,0,0,0", "--target", "0,0,0,0,0,1", "--method", "exact",
                                    "--json"], capture_output=True, text=True, cwd=ROOT, timeout=300)

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.optimize import linprog
 
 from robotherd.chain.compositions import all_compositions
 from robotherd.chain.graph import grid
@@ -192,6 +193,55 @@ def test_the_distance_fields_see_the_far_side_of_an_asymmetric_grid():
                           jnp.asarray(leaders), net.config, arrays.to(jnp), jnp)
     numpy_actions = [net.act(c, int(l), target=t)[0] for c, l, t in zip(states, leaders, goals)]
     np.testing.assert_array_equal(np.argmax(np.asarray(jax_logits), axis=1), numpy_actions)
+
+
+def _transport(chain, counts, goal, n):
+    state = EnvState(jnp.asarray(counts, jnp.int32), jnp.zeros(len(counts), jnp.int32),
+                     jnp.asarray(goal, jnp.int32), jnp.full(len(counts), n, jnp.int32), jnp.zeros(len(counts), jnp.int32))
+    return np.asarray(chain.transport(state)), np.asarray(chain.total_variation(state))
+
+
+def _earth_movers(share, target, distance):
+    """The earth mover's distance between two distributions on the vertices, by linear programming."""
+    m = share.size
+    rows = np.vstack([np.kron(np.eye(m), np.ones(m)), np.kron(np.ones(m), np.eye(m))])
+    return linprog(distance.ravel(), A_eq=rows, b_eq=np.concatenate([share, target]), bounds=(0, None)).fun
+
+
+def test_the_transport_bound_counts_the_moves_still_to_make():
+    """The shaping potential ``transport`` on a 3x5 grid, written out by hand: the larger of its two sides (robots
+    piled in one corner, wanted near and far, then the same reversed), one robot pushed through a cell on target
+    (the bound falls, the total variation does not), 0 exactly on the target with N not G; and TV <= W <= the earth
+    mover's distance on random states, batched. (The smaller side, or a minimum over the wrong axis, fails.)"""
+    g = grid(3, 5)
+    distance = g.shortest_paths[0].astype(float)
+    chain = JaxChain(EnvSpec(g, 0.1, (6,), False, 0.0025, 6, 100, 0.1))
+    corner = np.eye(15, dtype=int)[0] * 6
+    near_and_far = np.zeros(15, int)
+    near_and_far[[1, 14]] = 3  # 1 and 6 moves from the corner
+    w, tv = _transport(chain, np.array([corner, near_and_far]), np.array([near_and_far, corner]), 6)
+    np.testing.assert_allclose(w, [3.5, 3.5], rtol=1e-6)  # each side: 1 x 1 against 0.5 x 1 + 0.5 x 6
+    np.testing.assert_allclose(tv, [1.0, 1.0], rtol=1e-6)
+    goal = np.zeros(15, int)
+    goal[[1, 2]] = 2, 4  # 6 robots wanted two and four in the cells 1 and 2 moves to the right of the corner
+    before, after = np.zeros((2, 15), int), np.zeros((2, 15), int)
+    before[0, [0, 1]] = 4, 2
+    after[0, [0, 1]] = 2, 4  # a Stay at the corner pushed two robots on, into the cell on target
+    w, tv = _transport(chain, np.vstack([before[:1], after[:1]]), np.array([goal, goal]), 6)
+    np.testing.assert_allclose(w, [8 / 6, 6 / 6], rtol=1e-6)
+    np.testing.assert_allclose(tv, [4 / 6, 4 / 6], rtol=1e-6)
+    tenfold = JaxChain(EnvSpec(g, 0.1, (10,), False, 0.0025, 5, 100, 0.1))
+    goal = np.zeros(15, int)
+    goal[[3, 7, 11]] = 1, 3, 1
+    w, tv = _transport(tenfold, np.array([2 * goal]), np.array([goal]), 10)
+    assert w[0] == 0.0 and tv[0] == 0.0
+    rng = np.random.default_rng(5)
+    counts = rng.multinomial(10, rng.dirichlet(np.full(15, 0.4)), size=40)
+    goals = rng.multinomial(5, np.full(15, 1 / 15), size=40)
+    w, tv = _transport(tenfold, counts, goals, 10)
+    emd = np.array([_earth_movers(c / 10, t / 5, distance) for c, t in zip(counts, goals)])
+    assert np.all(tv <= w + 1e-6) and np.all(w <= emd + 1e-6) and np.any(w > tv + 0.1)
+    assert np.any(np.abs(w - emd) < 1e-6) and np.any(w < emd - 0.1)  # a bound, tight at times
 
 
 def test_a_network_keeps_the_tv_rule_of_its_setting_in_its_tables():

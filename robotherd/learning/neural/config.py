@@ -8,10 +8,12 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-__all__ = ["MAX_STEPS", "PPOConfig", "TrainPoint", "TrainResult"]
+__all__ = ["MAX_STEPS", "POTENTIALS", "PPOConfig", "TrainPoint", "TrainResult"]
 
 MAX_STEPS = 300
 """Iterations per training episode at most (truncated there; the optimum's means are 10-100)."""
+POTENTIALS = ("tv", "transport")
+"""The shaping potentials (:attr:`PPOConfig.potential`)."""
 
 
 @dataclass(frozen=True)
@@ -31,7 +33,11 @@ class PPOConfig:
         entropy: c_H, the entropy bonus.
         value_coef: c_v, the value loss weight.
         max_grad_norm: global gradient norm clip.
-        shaping: k of the potential ``-k TV`` the reward is shaped by (0: none).
+        shaping: k of the potential ``-k P`` the reward is shaped by (0: none).
+        potential: P, what the shaping potential measures (:data:`POTENTIALS`): ``"tv"`` the total variation to
+            the target (:meth:`robotherd.learning.neural.env_jax.JaxChain.total_variation`), ``"transport"`` the
+            transport bound, the robots' share times the moves still to make
+            (:meth:`~robotherd.learning.neural.env_jax.JaxChain.transport`).
         near_starts: the share of episodes started near their goal
             (:attr:`robotherd.learning.neural.env_jax.EnvSpec.near_starts`; 0: all uniform).
         updates_per_call: updates compiled into one call (progress is reported between calls).
@@ -51,9 +57,14 @@ class PPOConfig:
     value_coef: float = 0.5
     max_grad_norm: float = 0.5
     shaping: float = 0.0
+    potential: str = "tv"
     near_starts: float = 0.0
     updates_per_call: int = 5
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.potential not in POTENTIALS:
+            raise ValueError(f"potential is {self.potential!r}; it must be one of {', '.join(POTENTIALS)}")
 
     def to_dict(self) -> dict:
         return asdict(self)

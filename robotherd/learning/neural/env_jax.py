@@ -141,6 +141,7 @@ class JaxChain:
         self._row = jnp.asarray(rates.sampler_row.astype(np.int32))
         self._p = jnp.asarray(rates.conditional.astype(np.float32))
         self._sizes = jnp.asarray(np.array(spec.n_agents, dtype=np.int32))
+        self._distance = jnp.asarray(g.shortest_paths[0].astype(np.float32))
         if spec.tv is not None:  # floor(2 N G (tv + tolerance)) for N = 0 .. max N (module docstring)
             scale = 2.0 * np.arange(self._n_max + 1, dtype=np.float64) * spec.target_levels
             self._tv_bound = jnp.asarray(np.floor(scale * (spec.tv + TV_TOLERANCE)).astype(np.int32))
@@ -243,6 +244,28 @@ class JaxChain:
         """``TV = sum_v |n_v / N - T_v| / 2`` (float32; batched or not)."""
         share = state.counts.astype(jnp.float32) / state.n_agents[..., None].astype(jnp.float32)
         return 0.5 * jnp.abs(share - self.target(state)).sum(axis=-1)
+
+    def transport(self, state: EnvState):
+        """The transport bound (float32; batched or not), with ``e_v = n_v / N - T_v`` and ``d`` the graph's move
+        distance (:attr:`robotherd.chain.graph.Graph.shortest_paths`)::
+
+            W = max( sum_{e_x > 0} e_x min_{e_y < 0} d(x, y),   sum_{e_y < 0} -e_y min_{e_x > 0} d(y, x) )
+
+        the surplus times the moves to the nearest deficit cell, or the deficit times the moves from the nearest
+        surplus cell, whichever is larger. Each side is a lower bound of the earth mover's distance to the target
+        (every robot in surplus has at least its nearest deficit's distance to go; every missing one comes from at
+        least its nearest surplus), so ``TV <= W <= diameter TV``, and ``W = 0`` exactly on the target. Unlike the
+        total variation it falls when a Stay pushes robots one move closer to where they are missing, through cells
+        on target. The signs are taken in integers (``G n_v - N g_v``), so a cell on target is neither."""
+        gap = state.counts * self.spec.target_levels - state.goal * state.n_agents[..., None]
+        surplus, deficit = gap > 0, gap < 0
+        far = jnp.float32(self.n_vertices)  # beyond every distance; only met where no cell is on the other side
+        to_deficit = jnp.where(deficit[..., None, :], self._distance, far).min(axis=-1)
+        from_surplus = jnp.where(surplus[..., None, :], self._distance.T, far).min(axis=-1)
+        share = gap.astype(jnp.float32) / (state.n_agents * self.spec.target_levels)[..., None].astype(jnp.float32)
+        out = jnp.where(surplus, share * to_deficit, 0.0).sum(axis=-1)
+        into = jnp.where(deficit, -share * from_surplus, 0.0).sum(axis=-1)
+        return jnp.maximum(out, into)
 
     def reset_batch(self, key, size: int) -> EnvState:
         return jax.vmap(self.reset)(jax.random.split(key, size))

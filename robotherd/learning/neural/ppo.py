@@ -11,10 +11,11 @@ current parameters ``theta``:
 1. roll out R steps of every episode with ``a ~ softmax(logit_theta)`` (masked: :mod:`.network`), keeping
    ``x, mask, a, log pi(a), V(x)``, the reward ``r = -(1 - gamma)`` per iteration (the time reward scaled so
    that every return lies in ``[-1, 0]``) and ``done`` (terminated or truncated: a truncated episode is treated
-   as ended); with ``shaping = k > 0`` the reward is shaped by the potential ``Phi(s) = -k TV(s)`` (the total
-   variation to the target), ``r + gamma Phi(s') (1 - terminated) - Phi(s)``, which leaves the optimal policies
-   of the discounted task as they are (Ng, Harada, Russell 1999) and gives a signal before the first episode
-   ends (a 3x3 exact target is met by a random leader in about none of 300 iterations);
+   as ended); with ``shaping = k > 0`` the reward is shaped by the potential ``Phi(s) = -k P(s)``, ``P`` the
+   total variation to the target or the transport bound (:attr:`PPOConfig.potential`), ``r + gamma Phi(s') (1 -
+   terminated) - Phi(s)``, which leaves the optimal policies of the discounted task as they are (Ng, Harada,
+   Russell 1999) and gives a signal before the first episode ends (a 3x3 exact target is met by a random leader
+   in about none of 300 iterations);
 2. generalized advantage estimation (Schulman et al. 2016): ``delta_t = r_t + gamma V_{t+1} (1 - done_t) - V_t``,
    ``A_t = delta_t + gamma lambda (1 - done_t) A_{t+1}``, returns ``G_t = A_t + V_t``;
 3. ``epochs`` passes over the E R samples in ``minibatches`` shuffled minibatches, each one Adam step (gradient
@@ -82,6 +83,7 @@ def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfi
     reward_scale = 1.0 - config.gamma
     batch = config.envs * config.rollout
     minibatch = batch // config.minibatches
+    potential = chain.transport if config.potential == "transport" else chain.total_variation
 
     def policy(params, state):
         x, mask = observe(state.counts, state.leader, chain.target(state), state.n_agents, spec.exact, mu, graph,
@@ -99,8 +101,8 @@ def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfi
         following, reward, terminated, truncated, stepped = chain.step_batch(k_env, state, action)
         reward = reward * reward_scale
         if config.shaping > 0:
-            after = jnp.where(terminated, 0.0, chain.total_variation(stepped))
-            reward = reward + config.shaping * (chain.total_variation(state) - config.gamma * after)
+            after = jnp.where(terminated, 0.0, potential(stepped))
+            reward = reward + config.shaping * (potential(state) - config.gamma * after)
         sample = (x, mask, state.leader, action, log_prob, value, reward,
                   (terminated | truncated).astype(jnp.float32), terminated, truncated, length)
         return (params, following), sample
