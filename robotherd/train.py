@@ -27,7 +27,9 @@ iterations per episode at most, ``--mix 3x3:10`` adds settings trained on by the
 ``--rollout``, ``--updates``, ``--epochs``, ``--minibatches``, ``--hidden``, ``--rounds``, ``--fields``,
 ``--learning-rate``, ``--gamma``, ``--gae-lambda``, ``--entropy``, ``--shaping``, ``--potential``,
 ``--near-starts`` set the learner
-(:class:`robotherd.learning.neural.config.PPOConfig`; a tabular ``--algo`` refuses them but ``--gamma``).
+(:class:`robotherd.learning.neural.config.PPOConfig`; a tabular ``--algo`` refuses them but ``--gamma``), as does
+``--commit-stays``: a Stay that moves no follower is repeated until one leaves, one semi-Markov step of the
+learner (:mod:`robotherd.learning.neural.ppo`; the greedy network acts the same either way).
 ``--curve FILE.csv`` (``--plot``: FILE.png) writes its
 learning curve. SIGINT or SIGTERM stops it between two calls and writes the run so far (parameters, Adam's
 state, the episodes, the key, the updates done: :mod:`robotherd.learning.neural.checkpoint`) as
@@ -160,7 +162,8 @@ def _parser() -> cli.ArgumentParser:
                         f"the target): each update is written to every mirror image {_both('symmetric')}")
     p.add_argument("--commit-stays", action=argparse.BooleanOptionalAction,
                    help=f"repeat a Stay that leaves F unchanged until F changes, with one update for the run "
-                        f"{_both('commit_stays')}")
+                        f"{_both('commit_stays')}; with --algo ppo, a Stay that moves nobody until one leaves "
+                        f"(default: off)")
     p.add_argument("--seed", type=cli.non_negative_int, default=_PAPER.seed, help="seed of the run's generator")
     p.add_argument("--out", type=Path, required=True, metavar="PATH",
                    help=f"policy file to write (.npz), checked before training; {files.FOLDERS_CREATED}")
@@ -230,7 +233,8 @@ def _main_network(args) -> int:
     """``--algo ppo``: train a network leader (module docstring)."""
     from robotherd.learning.neural import train as neural  # the neural extra: imports jax and optax
 
-    given = [name for name in _TUNABLE if name not in ("max_iterations", "gamma") and getattr(args, name) is not None]
+    given = [name for name in _TUNABLE
+             if name not in ("max_iterations", "gamma", "commit_stays") and getattr(args, name) is not None]
     if given or args.model != "dtmc" or args.recipe != "paper":
         what = f"--{given[0].replace('_', '-')}" if given else "--model" if args.model != "dtmc" else "--recipe"
         raise ValueError(f"{what} is for the tabular algorithms; --algo ppo takes the network options")
@@ -248,7 +252,7 @@ def _main_network(args) -> int:
                        minibatches=args.minibatches, learning_rate=args.learning_rate,
                        gamma=PPOConfig.gamma if args.gamma is None else args.gamma, gae_lambda=args.gae_lambda,
                        entropy=args.entropy, shaping=args.shaping, potential=args.potential,
-                       near_starts=args.near_starts, seed=args.seed)
+                       near_starts=args.near_starts, commit_stays=bool(args.commit_stays), seed=args.seed)
     network_config = NetworkConfig(args.hidden, args.rounds, args.fields)
     files.check_output(args.out, "--out", (".npz",))
     if args.curve is not None:

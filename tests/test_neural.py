@@ -86,6 +86,82 @@ def test_one_stay_draws_the_exact_multinomial(rows, cols, vertex, n):
     assert np.all(outcomes[:, [v for v in range(g.n_vertices) if v != vertex and v not in nbrs]] == 0)
 
 
+def _chi_square_p(seen, expected):
+    """The chi-square test's p-value of counts against expectations, the cells expected under 5 pooled."""
+    big = expected >= 5
+    observed = np.append(seen[big], seen[~big].sum())
+    expected = np.append(expected[big], expected[~big].sum())
+    return chi2.sf(((observed - expected) ** 2 / np.maximum(expected, 1e-12)).sum(), big.sum())
+
+
+@pytest.mark.parametrize("vertex, counts", [(5, (0, 1, 0, 2, 0, 3, 0, 0, 1)), (0, (1, 0, 0, 0, 0, 0, 0, 0, 5))],
+                         ids=["edge, 3 followers", "corner, 1 follower"])
+def test_committed_stays_are_the_plain_stays_until_a_follower_leaves(vertex, counts):
+    """3x3 with a rate per edge (asymmetric: 0.02-0.2), at an edge cell with three neighbours and at a corner with
+    one follower (a Stay moves it with probability 0.07, so runs are long): the committed Stays' count K is
+    geometric with ``p = 1 - (1 - b)^n``, independent of where the followers went, whose law is the multinomial of
+    one Stay given that not all stay (chi-square over the joint cells); a budget of 2 cuts K there and leaves the
+    counts as they were when nobody left (exact law as well)."""
+    g = grid(3, 3)
+    beta = {(v, u): 0.02 + 0.03 * ((v + 2 * u) % 7) for v in range(9) for u in g.neighbours[v]}
+    chain = JaxChain(EnvSpec(g, beta, (10,), False, 0.0025, 10, 300, commit_stays=True))
+    nbrs = list(g.neighbours[vertex])
+    rates = np.array([beta[(vertex, u)] for u in nbrs])
+    n, b = counts[vertex], rates.sum()
+    p = 1 - (1 - b) ** n
+    draws = 60_000
+    start = jnp.asarray(counts, jnp.int32)
+    for budget in (10_000, 2):
+        after, stays = jax.jit(jax.vmap(lambda k: chain.commit(k, start, vertex, budget)))(
+            jax.random.split(jax.random.key(budget), draws))
+        after, stays = np.asarray(after), np.asarray(stays)
+        assert np.all(after.sum(axis=1) == sum(counts)) and stays.min() >= 1 and stays.max() <= budget
+        others = [v for v in range(9) if v != vertex and v not in nbrs]
+        assert np.array_equal(after[:, others], np.tile(np.asarray(counts)[others], (draws, 1)))
+        moved = after[:, nbrs] - np.asarray(counts)[nbrs]
+        runs = np.minimum(stays, 4)  # K = 1, 2, 3 and >= 4 (with the budget of 2: K = 1, and 2 or none left)
+        cells, seen = np.unique(np.column_stack([runs, moved]), axis=0, return_counts=True)
+        law = [(k, m) for k in range(1, min(budget, 4) + 1)
+               for m in np.ndindex(*(n + 1,) * len(nbrs)) if 0 < sum(m) <= n]
+        if budget == 2:  # run out: K = 2, nobody left
+            law.append((2, (0,) * len(nbrs)))
+        expected = {}
+        for k, m in law:
+            if sum(m) == 0:
+                chance = (1 - p) ** budget
+            else:
+                geometric = (1 - p) ** (k - 1) * p if k < 4 else (1 - p) ** 3
+                chance = geometric * multinomial.pmf(list(m) + [n - sum(m)], n, list(rates) + [1 - b]) / p
+            expected[(k,) + tuple(m)] = chance * draws
+        assert set(map(tuple, cells)) <= set(expected)
+        observed = np.array([seen[np.all(cells == key, axis=1)].sum() for key in expected])
+        assert _chi_square_p(observed, np.array(list(expected.values()))) > 1e-3
+
+
+def test_a_committed_step_costs_its_stays_and_ends_at_the_iteration_cap():
+    """A step of committed Stays returns -K and advances t by K; with 3 iterations left and one follower at a
+    corner (a Stay moves it with probability 0.2), the runs that would pass the cap end there truncated, the counts
+    unchanged, in the share (0.8)^3; a move still costs one."""
+    g = grid(3, 3)
+    chain = JaxChain(EnvSpec(g, 0.1, (3,), False, 0.0025, 3, 10, commit_stays=True))
+    counts = jnp.asarray([1, 0, 0, 0, 0, 0, 0, 0, 2], jnp.int32)
+    state = EnvState(counts, jnp.int32(0), jnp.asarray([0, 0, 0, 0, 1, 0, 0, 0, 2], jnp.int32), jnp.int32(3),
+                     jnp.int32(7))
+    draws = 20_000
+    keys = jax.random.split(jax.random.key(5), draws)
+    _, reward, terminated, truncated, stepped = jax.jit(jax.vmap(chain.step, in_axes=(0, None, None)))(
+        keys, state, g.stay)
+    reward, ended = np.asarray(reward), np.asarray(truncated)
+    assert not np.asarray(terminated).any()
+    assert np.array_equal(-reward, np.asarray(stepped.t) - 7) and set(np.unique(-reward)) == {1, 2, 3}
+    assert np.array_equal(ended, np.asarray(stepped.t) == 10)
+    stuck = np.all(np.asarray(stepped.counts) == np.asarray(counts), axis=1)  # else the follower left the corner
+    assert np.all(np.asarray(stepped.counts)[~stuck, 0] == 0) and np.all(ended[stuck])
+    assert abs(stuck.mean() - 0.8 ** 3) < 5 * math.sqrt(0.512 * 0.488 / draws)
+    _, reward, *_ = jax.jit(chain.step)(jax.random.key(0), state, 1)
+    assert float(reward) == -1.0
+
+
 def test_moves_and_the_terminal_test_are_the_count_cores():
     """Every action from every leader vertex of 3x3 moves the leader as Graph.move (off the grid: in place) and no
     follower; the terminal test after a Stay is HerdingTask.is_terminal's, for exact targets and for MSE < mu."""
@@ -239,6 +315,18 @@ def test_a_short_training_clearly_beats_a_random_leader(trained, start, target):
     assert mine.mean < 0.5 * chance.mean and mine.success_rate > chance.success_rate, (mine, chance)
 
 
+def test_a_short_training_with_committed_stays_learns_another_network(trained):
+    """The short run with committed Stays, three times as long (at 30 updates its greedy leader is still far from
+    the target): another network (the flag reaches the learner), which beats the random leader by half from the
+    paper's start."""
+    network, _ = trained
+    committed, result = train_network(_task(), [Setting(grid(2, 2), (10,))], NetworkConfig(16, 2),
+                                      PPOConfig(**(SHORT.to_dict() | {"commit_stays": True, "updates": 90})), 200)
+    assert result.finished and not np.array_equal(committed.params["round_w1"], network.params["round_w1"])
+    one = NeuralPolicy(committed.with_task(_task())).for_target(_task().target_fractions)
+    assert evaluate_exact(one).mean < 0.5 * evaluate_exact(_random_leader(one.task)).mean
+
+
 @pytest.mark.parametrize("planned", [False, True], ids=["greedy", "planned"])
 def test_exact_evaluation_agrees_with_the_network_acting(trained, planned):
     """The tabulated greedy leader's exact E[min(T, cap)] against the network itself acting (Network.actions, one
@@ -303,21 +391,22 @@ def test_train_ppo_stopped_by_a_signal_resumes_to_the_network_of_a_run_through(t
 
 
 def test_the_commands_train_evaluate_and_run_a_network(tmp_path):
-    """train --algo ppo (with the distance fields and a GAE lambda), evaluate --method exact and --pairs on another
-    grid's setting, experiment on the testbed."""
+    """train --algo ppo (with the distance fields, a GAE lambda, shaping and committed Stays), evaluate --method
+    exact and --pairs on another grid's setting, experiment on the testbed."""
     out = tmp_path / "net.npz"
     python = [sys.executable, "-m"]
     done = subprocess.run(python + ["robotherd.train", "--algo", "ppo", "--agents", "10", "--exact", "--target",
                                     "any", "--envs", "16", "--rollout", "8", "--updates", "2", "--hidden", "8",
                                     "--fields", "--gae-lambda", "0.9", "--shaping", "0.5", "--potential",
-                                    "transport", "--out", str(out), "--curve",
+                                    "transport", "--commit-stays", "--out", str(out), "--curve",
                                     str(tmp_path / "c.csv"), "--plot", "--quiet"],
                           capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "c.png").stat().st_size > 1000 and out.is_file()
     assert load_network(out).config == NetworkConfig(8, 2, fields=True)
     training = load_network(out).metadata["training"]
-    assert (training["gae_lambda"], training["shaping"], training["potential"]) == (0.9, 0.5, "transport")
+    assert (training["gae_lambda"], training["shaping"], training["potential"], training["commit_stays"]) == \
+        (0.9, 0.5, "transport", True)
     run = subprocess.run(python + ["robotherd.evaluate", "--policy", str(out), "--grid", "2x3", "--agents", "6",
                                    "--initial", "1,0,0,0,0,0", "--target", "0,0,0,0,0,1", "--method", "exact",
                                    "--json"], capture_output=True, text=True, cwd=ROOT, timeout=300)

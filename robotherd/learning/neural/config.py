@@ -40,6 +40,8 @@ class PPOConfig:
             (:meth:`~robotherd.learning.neural.env_jax.JaxChain.transport`).
         near_starts: the share of episodes started near their goal
             (:attr:`robotherd.learning.neural.env_jax.EnvSpec.near_starts`; 0: all uniform).
+        commit_stays: a Stay that moves no follower is repeated until one leaves, in one semi-Markov step
+            (:attr:`robotherd.learning.neural.env_jax.EnvSpec.commit_stays`; the greedy network acts the same).
         updates_per_call: updates compiled into one call (progress is reported between calls).
         seed: the seed of the run's ``jax.random`` key.
     """
@@ -59,6 +61,7 @@ class PPOConfig:
     shaping: float = 0.0
     potential: str = "tv"
     near_starts: float = 0.0
+    commit_stays: bool = False
     updates_per_call: int = 5
     seed: int = 0
 

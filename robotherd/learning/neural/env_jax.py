@@ -10,14 +10,21 @@ action          ``a`` in ``0..A-1``, the graph's table (:attr:`robotherd.graph.G
                 ``(m_1, .., m_K, stay) ~ Multinomial(n_l; beta_(l,u_1), .., beta_(l,u_K), 1 - sum beta)``, as K
                 sequential binomials ``m_k ~ Bin(n_l - m_1 - .. - m_{k-1}, c_k)``, ``c_k`` the rates' conditional
                 probabilities (:attr:`robotherd.graph.EdgeRates.conditional`); a move changes no count
-reward          -1 per iteration (the recipe's ``time`` reward)
+committed       with ``commit_stays``, a Stay that moves no follower is repeated until one leaves (the tabular
+                learner's committed Stays, :mod:`robotherd.learning.tabular.config`): one step is then ``K`` Stays,
+                ``K ~ Geometric(1 - (1 - b_l)^{n_l})`` on 1, 2, .. (``b_l = sum_u beta_(l,u)``, the share one Stay
+                sends out), the last of them drawn conditioned on a follower leaving (:meth:`JaxChain.commit`); a
+                greedy policy reads the same state after a Stay that moved nobody, so it Stays again: its runs are
+                those of the plain chain, in fewer decisions
+reward          -1 per iteration (the recipe's ``time`` reward): ``-K`` for ``K`` committed Stays
 terminated      after the step, exact target: ``n = N g / G``; with a ``tv``: ``TV = 1/2 sum_v |n_v / N - T_v| <=
                 tv`` (:func:`robotherd.chain.task.counts_terminal`'s rule, its tolerance
                 :data:`~robotherd.chain.task.TV_TOLERANCE` included), tested in integers, ``sum_v |G n_v - N g_v|
                 <= floor(2 N G (tv + TV_TOLERANCE))`` (the bound tabulated per N in float64: exact); else ``MSE =
                 mean_v (n_v / N - T_v)^2 < mu``, tested in integers scaled by ``(N G)^2`` (``sum_v (G n_v - N
                 g_v)^2 < mu M (N G)^2``; exact in float32 to ``N G`` of a few thousand)
-truncated       after ``max_steps`` iterations
+truncated       after ``max_steps`` iterations (committed Stays that would run past it end there, the counts as
+                they were)
 start           N uniform among ``n_agents``; the counts uniform over the compositions of N (stars and bars: the
                 ``M - 1`` bars at the smallest of ``N + M - 1`` uniforms); the goal uniform over the compositions of
                 G; the leader uniform over the vertices. With ``near_starts = p > 0``, with probability p the counts
@@ -70,6 +77,8 @@ class EnvSpec:
         tv: the total-variation threshold, in (0, 1) (None: no TV rule).
         near_starts: p, the share of episodes started near their goal (module docstring; 0: none).
         near_spread: the largest probability ``q`` of a robot being moved away from the goal in a near start.
+        commit_stays: a Stay that moves no follower is repeated until one leaves, in the same step (module
+            docstring).
     """
 
     graph: Graph
@@ -82,6 +91,7 @@ class EnvSpec:
     tv: float | None = None
     near_starts: float = 0.0
     near_spread: float = 0.25
+    commit_stays: bool = False
 
     def __post_init__(self) -> None:
         if self.tv is not None:
@@ -140,6 +150,11 @@ class JaxChain:
         self._to = jnp.asarray(np.where(edge, rates.neighbours, np.arange(g.n_vertices)[:, None]).astype(np.int32))
         self._row = jnp.asarray(rates.sampler_row.astype(np.int32))
         self._p = jnp.asarray(rates.conditional.astype(np.float32))
+        leave = rates.beta.sum(axis=1)
+        self._log_keep = jnp.asarray(np.log1p(-leave).astype(np.float32))
+        with np.errstate(divide="ignore"):  # a padded neighbour, or an edge of rate 0: never the leaver's
+            self._log_share = jnp.asarray(np.log(rates.beta / np.where(leave > 0, leave, 1.0)[:, None])
+                                          .astype(np.float32))
         self._sizes = jnp.asarray(np.array(spec.n_agents, dtype=np.int32))
         self._distance = jnp.asarray(g.shortest_paths[0].astype(np.float32))
         if spec.tv is not None:  # floor(2 N G (tv + tolerance)) for N = 0 .. max N (module docstring)
@@ -205,6 +220,35 @@ class JaxChain:
             remaining = remaining - moved
         return counts.at[vertex].set(remaining)
 
+    def commit(self, key, counts, vertex, budget):
+        """``(counts', stays)``: Stays at ``vertex`` repeated until a follower leaves, ``budget`` of them at most
+        (the committed Stays of the module docstring; the counts unchanged when none leaves within the budget).
+
+        With ``n = n_vertex``, ``b`` the share one Stay sends out and ``p = 1 - (1 - b)^n`` the chance that a Stay
+        moves someone, ``K = 1 + floor(ln U / ln(1 - p))`` (``U`` uniform in (0, 1]) is geometric on 1, 2, ..
+        with ``P(K = k) = (1 - p)^{k-1} p``. The last Stay's draw, conditioned on a follower leaving, is the
+        plain repulsion told apart by its *first leaver* ``J``, the first of the ``n`` followers (in any fixed
+        order) to go: ``P(J = j) = (1 - b)^{j-1} b / p`` on ``1..n``, drawn by inverting ``P(J <= j) = (1 - (1 -
+        b)^j) / p``. The ``J - 1`` before it stay, it goes to neighbour ``u`` with probability ``beta_(v,u) / b``,
+        and the ``n - J`` after it are repelled as in a plain Stay (:meth:`repel`): jointly, the multinomial of
+        one Stay given that not all stay."""
+        k_run, k_first, k_where, k_rest = jax.random.split(key, 4)
+        n = counts[vertex]
+        log_keep = self._log_keep[vertex]
+        log_none = n.astype(jnp.float32) * log_keep  # ln(1 - p): 0 on an empty cell, where no Stay moves anyone
+        p = -jnp.expm1(log_none)
+        u = 1.0 - jax.random.uniform(k_run)
+        stays = jnp.where(log_none < 0, 1.0 + jnp.floor(jnp.log(u) / jnp.where(log_none < 0, log_none, -1.0)),
+                          jnp.inf)
+        changed = stays <= budget
+        stays = jnp.minimum(stays, budget).astype(jnp.int32)
+        first = jnp.ceil(jnp.log1p(-jax.random.uniform(k_first) * p) / log_keep)
+        first = jnp.clip(jnp.nan_to_num(first), 1, jnp.maximum(n, 1)).astype(jnp.int32)
+        where = self._to[vertex, jax.random.categorical(k_where, self._log_share[vertex])]
+        moved = self.repel(k_rest, counts.at[vertex].set(jnp.maximum(n - first, 0)), vertex)
+        moved = moved.at[vertex].add(first - 1).at[where].add(1)
+        return jnp.where(changed, moved, counts), stays
+
     def terminal(self, counts, goal, n):
         """Whether ``counts`` meet the goal (module docstring's integer test)."""
         levels = self.spec.target_levels
@@ -217,11 +261,18 @@ class JaxChain:
         return jnp.sum(gap.astype(jnp.float32) ** 2) < self.spec.mu * self.n_vertices * scale * scale
 
     def advance(self, key, state: EnvState, action):
-        """``(stepped, terminated)``: the state ``action`` leads to (Stay: one repulsion drawn from ``key``) and
-        whether it meets the goal; no truncation, no reset (one episode)."""
+        """``(stepped, terminated)``: the state ``action`` leads to (Stay: one repulsion drawn from ``key``, or
+        with ``commit_stays`` the committed Stays, :meth:`commit`) and whether it meets the goal; no truncation, no
+        reset (one episode)."""
         stay = action == self.graph.stay
-        counts = jnp.where(stay, self.repel(key, state.counts, state.leader), state.counts)
-        stepped = EnvState(counts, self.graph.move[state.leader, action], state.goal, state.n_agents, state.t + 1)
+        if self.spec.commit_stays:
+            repelled, stays = self.commit(key, state.counts, state.leader, self.spec.max_steps - state.t)
+            duration = jnp.where(stay, stays, 1)
+        else:
+            repelled, duration = self.repel(key, state.counts, state.leader), 1
+        counts = jnp.where(stay, repelled, state.counts)
+        stepped = EnvState(counts, self.graph.move[state.leader, action], state.goal, state.n_agents,
+                           state.t + duration)
         return stepped, self.terminal(counts, state.goal, state.n_agents)
 
     def step(self, key, state: EnvState, action):
@@ -234,7 +285,7 @@ class JaxChain:
         fresh = self.reset(k_reset)
         done = terminated | truncated
         following = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
-        return following, jnp.float32(-1.0), terminated, truncated, stepped
+        return following, -(stepped.t - state.t).astype(jnp.float32), terminated, truncated, stepped
 
     def target(self, state: EnvState):
         """The target fractions ``g / G`` (float32)."""

@@ -23,6 +23,14 @@ current parameters ``theta``:
 
        L = -mean min(rho A, clip(rho, 1 - eps, 1 + eps) A) + c_v mean (V - G)^2 - c_H mean H(pi_theta)
 
+With committed Stays (:attr:`PPOConfig.commit_stays`: a Stay that moves nobody is repeated until one leaves,
+:meth:`robotherd.learning.neural.env_jax.JaxChain.commit`) a step lasts ``K_t >= 1`` iterations and the learner is
+semi-Markov: ``gamma`` above is ``gamma^{K_t}`` in the step's reward (``-(1 - gamma^{K_t})``, the K scaled -1s
+discounted), its shaping (``Phi(s)`` against ``gamma^{K_t} Phi(s')``) and both lines of the advantage (``delta_t =
+r_t + gamma^{K_t} V_{t+1} (1 - done_t) - V_t``, ``A_t = delta_t + gamma^{K_t} lambda (1 - done_t) A_{t+1}``: lambda
+per decision). The greedy network acts the same either way (the state after a Stay that moved nobody is the one
+before it), so it is judged on the plain chain; the committed learner just makes fewer decisions per episode.
+
 The learning rate falls linearly to 0 over the run. ``updates_per_call`` updates run under one ``lax.scan`` in one
 ``jit``; between calls the trainer reports progress and may stop. Several chains (graphs, swarm sizes) can share
 the parameters: the calls go round them in turn, each with its own episodes.
@@ -97,14 +105,19 @@ def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfi
         x, mask, logits, value = policy(params, state)
         action = jax.random.categorical(k_act, logits)
         log_prob = jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], axis=1)[:, 0]
-        length = state.t + 1
         following, reward, terminated, truncated, stepped = chain.step_batch(k_env, state, action)
-        reward = reward * reward_scale
+        if spec.commit_stays:  # a step of K_t iterations (module docstring)
+            discount = config.gamma ** (stepped.t - state.t).astype(jnp.float32)
+            reward, trace = discount - 1.0, discount * config.gae_lambda
+        else:
+            reward = reward * reward_scale
+            discount = jnp.full_like(reward, config.gamma)
+            trace = jnp.full_like(reward, config.gamma * config.gae_lambda)
         if config.shaping > 0:
             after = jnp.where(terminated, 0.0, potential(stepped))
-            reward = reward + config.shaping * (potential(state) - config.gamma * after)
-        sample = (x, mask, state.leader, action, log_prob, value, reward,
-                  (terminated | truncated).astype(jnp.float32), terminated, truncated, length)
+            reward = reward + config.shaping * (potential(state) - discount * after)
+        sample = (x, mask, state.leader, action, log_prob, value, reward, discount, trace,
+                  (terminated | truncated).astype(jnp.float32), terminated, truncated, stepped.t)
         return (params, following), sample
 
     def loss(params, x, mask, leader, action, old_log_prob, advantage, returns):
@@ -125,13 +138,13 @@ def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfi
         params, opt_state, state, key = runner
         key, k_roll, k_shuffle = jax.random.split(key, 3)
         (_, state), samples = jax.lax.scan(env_step, (params, state), jax.random.split(k_roll, config.rollout))
-        x, mask, leader, action, log_prob, value, reward, done, terminated, truncated, length = samples
+        x, mask, leader, action, log_prob, value, reward, discount, trace, done, terminated, truncated, length = samples
         _, _, _, last_value = policy(params, state)
 
         def gae(carry, t):
             advantage, next_value = carry
-            delta = reward[t] + config.gamma * next_value * (1 - done[t]) - value[t]
-            advantage = delta + config.gamma * config.gae_lambda * (1 - done[t]) * advantage
+            delta = reward[t] + discount[t] * next_value * (1 - done[t]) - value[t]
+            advantage = delta + trace[t] * (1 - done[t]) * advantage
             return (advantage, value[t]), advantage
 
         _, advantages = jax.lax.scan(gae, (jnp.zeros_like(last_value), last_value),

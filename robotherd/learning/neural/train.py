@@ -97,7 +97,7 @@ def start_training(task: HerdingTask, settings: Sequence[Setting], network: Netw
             settings that cannot run, a checkpoint that is missing, unreadable or of another run.
     """
     chains = [JaxChain(EnvSpec(s.graph, task.beta, s.n_agents, task.exact, float(task.mu), task.D, max_steps,
-                               task.tv, config.near_starts)) for s in settings]
+                               task.tv, config.near_starts, commit_stays=config.commit_stays)) for s in settings]
     if not chains:
         raise ValueError("a training needs at least one setting")
     training = Training(task, list(settings), network, config, max_steps, chains, new_state(chains, network, config))
