@@ -25,6 +25,7 @@ N and target, PPO with action masks on the count chain in JAX; the optional extr
 ``--target any``; ``--D`` is then the resolution of the targets drawn (``g / D``), ``--max-iterations`` the
 iterations per episode at most, ``--mix 3x3:10`` adds settings trained on by the same network, and ``--envs``,
 ``--rollout``, ``--updates``, ``--epochs``, ``--minibatches``, ``--hidden``, ``--rounds``, ``--fields``,
+``--destinations``,
 ``--learning-rate``, ``--gamma``, ``--gae-lambda``, ``--entropy``, ``--shaping``, ``--potential``,
 ``--near-starts`` set the learner
 (:class:`robotherd.learning.neural.config.PPOConfig`; a tabular ``--algo`` refuses them but ``--gamma``), as does
@@ -85,7 +86,7 @@ _TUNABLE = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "episod
             "commit_stays")
 """The settings a recipe gives and an explicit option overrides."""
 _NETWORK_OPTIONS = ("mix", "envs", "rollout", "updates", "epochs", "minibatches", "hidden", "rounds", "fields",
-                    "learning_rate", "gae_lambda", "entropy", "shaping", "potential", "near_starts")
+                    "destinations", "learning_rate", "gae_lambda", "entropy", "shaping", "potential", "near_starts")
 """The options of ``--algo ppo`` alone (the parser's group "network leader")."""
 
 
@@ -195,6 +196,9 @@ def _parser() -> cli.ArgumentParser:
                      help="rounds of message passing")
     net.add_argument("--fields", action="store_true",
                      help="add the distance fields to the inputs (robotherd.learning.neural.network)")
+    net.add_argument("--destinations", action="store_true",
+                     help="score every vertex as the cell to Stay at next, each action taking the destinations it "
+                          "heads for (robotherd.learning.neural.network)")
     net.add_argument("--learning-rate", type=cli.positive_float, default=ppo.learning_rate,
                      help="Adam's step size at the start (falls linearly to 0)")
     net.add_argument("--gae-lambda", type=cli.probability, default=ppo.gae_lambda,
@@ -253,7 +257,7 @@ def _main_network(args) -> int:
                        gamma=PPOConfig.gamma if args.gamma is None else args.gamma, gae_lambda=args.gae_lambda,
                        entropy=args.entropy, shaping=args.shaping, potential=args.potential,
                        near_starts=args.near_starts, commit_stays=bool(args.commit_stays), seed=args.seed)
-    network_config = NetworkConfig(args.hidden, args.rounds, args.fields)
+    network_config = NetworkConfig(args.hidden, args.rounds, args.fields, args.destinations)
     files.check_output(args.out, "--out", (".npz",))
     if args.curve is not None:
         files.check_output(args.curve, "--curve", (".csv",))

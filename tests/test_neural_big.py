@@ -10,13 +10,14 @@ import pytest
 from scipy.optimize import linprog
 
 from robotherd.chain.compositions import all_compositions
-from robotherd.chain.graph import grid
+from robotherd.chain.graph import from_adjacency, grid
 from robotherd.chain.task import HerdingTask, terminal_rows
 from robotherd.judge.exact import evaluate_exact
 from robotherd.judge.montecarlo import evaluate
 from robotherd.learning.neural.env_jax import EnvSpec, EnvState, JaxChain
 from robotherd.learning.neural.files import load_network
-from robotherd.learning.neural.network import FEATURES, GraphArrays, NetworkConfig, apply, features, observe
+from robotherd.learning.neural.network import (FEATURES, GraphArrays, NetworkConfig, apply, destination_logits,
+                                               features, init_params, observe)
 from robotherd.learning.neural.rollouts import network_rollouts
 from robotherd.learning.policy import load_policy
 
@@ -193,6 +194,61 @@ def test_the_distance_fields_see_the_far_side_of_an_asymmetric_grid():
                           jnp.asarray(leaders), net.config, arrays.to(jnp), jnp)
     numpy_actions = [net.act(c, int(l), target=t)[0] for c, l, t in zip(states, leaders, goals)]
     np.testing.assert_array_equal(np.argmax(np.asarray(jax_logits), axis=1), numpy_actions)
+
+
+@pytest.mark.parametrize("graph", [grid(3, 5), from_adjacency([[0, 1, 2], [1, 2], [2, 3], [3, 4, 1], [4, 0]])],
+                         ids=["3x5 grid", "directed 5 vertices"])
+def test_the_destination_head_is_the_law_of_the_first_step_towards_a_destination(graph):
+    """Scores z over the vertices drawn at random, from every leader vertex: softmax of the actions' logits is the
+    law of the first step when the destination is drawn from softmax(z), each split evenly over the moves that start
+    a shortest walk to it (on the grid, Manhattan distances written out: a diagonal destination has two; on the
+    directed graph, breadth-first search written out), Stay for the leader's own vertex. A share given to the
+    lowest such move alone, or a Stay share missing, fails. The whole network with the head acts alike in numpy
+    and JAX."""
+    m, stay = graph.n_vertices, graph.stay
+    if graph.shape is not None:
+        cols = graph.shape[1]
+        dist = np.array([[abs(v // cols - u // cols) + abs(v % cols - u % cols) for u in range(m)] for v in range(m)])
+    else:
+        dist = np.full((m, m), m)
+        for source in range(m):
+            dist[source, source], frontier = 0, [source]
+            while frontier:
+                reached = []
+                for v in frontier:
+                    for u in graph.neighbours[v]:
+                        if dist[source, u] == m:
+                            dist[source, u] = dist[source, v] + 1
+                            reached.append(u)
+                frontier = reached
+    rng = np.random.default_rng(7)
+    leader = np.repeat(np.arange(m), 4)
+    scores = rng.normal(scale=3.0, size=(leader.size, m)).astype(np.float32)
+    arrays = GraphArrays.of(graph)
+    for xp, arr in ((np, arrays), (jnp, arrays.to(jnp))):
+        logits = np.asarray(destination_logits(xp.asarray(scores), xp.asarray(leader), arr, xp), dtype=np.float64)
+        law = np.exp(logits - logits.max(axis=1, keepdims=True))
+        law /= law.sum(axis=1, keepdims=True)
+        for b, l in enumerate(leader):
+            z = np.exp(scores[b] - scores[b].max())
+            z /= z.sum()
+            expected = np.zeros(graph.n_actions)
+            expected[stay] = z[l]
+            for v in range(m):
+                ahead = [a for a in range(graph.n_actions) if a != stay and graph.move[l, a] != l
+                         and dist[graph.move[l, a], v] == dist[l, v] - 1]
+                expected[ahead] += z[v] / max(len(ahead), 1)
+            np.testing.assert_allclose(law[b], expected, atol=2e-6)
+    config = NetworkConfig(8, 2, destinations=True)
+    params = {k: np.asarray(v) for k, v in init_params(jax.random.key(1), config).items()}
+    params["policy_out_w"] = params["policy_out_w"] * 300  # scores far apart, not the near-uniform start
+    counts = rng.multinomial(9, np.full(m, 1 / m), size=leader.size)
+    x, mask = observe(counts, leader, counts / 9, np.full(leader.size, 9), False, 0.0025, arrays, np, 0.1)
+    numpy_logits = apply(params, x, mask, leader, config, arrays, np)[0]
+    jax_logits = apply({k: jnp.asarray(v) for k, v in params.items()}, jnp.asarray(x), jnp.asarray(mask),
+                       jnp.asarray(leader), config, arrays.to(jnp), jnp)[0]
+    np.testing.assert_allclose(np.asarray(jax_logits)[mask], numpy_logits[mask], rtol=1e-5, atol=1e-4)
+    assert np.ptp(numpy_logits[mask]) > 1.0
 
 
 def _transport(chain, counts, goal, n):

@@ -39,6 +39,18 @@ With ``h = h^L``, ``g = g^L``, the leader's action ``a`` taking it to ``u_a = mo
     logit_a = w_p . relu(P [h_l, h_{u_a}, g, 1[a = Stay]] + b_p) + c_p     for a in A_l, else -inf
     V       = w_v . relu(Q [h_l, g] + b_v) + c_v
 
+With :attr:`NetworkConfig.destinations` the policy head scores every vertex ``v`` as the cell to Stay at next (the
+same weights, ``c(l, v)`` in place of the Stay flag: 1 at ``v = l`` alone) and an action gathers the vertices it
+heads for, each split evenly over the moves that start a shortest walk to it (``k_{l,v}`` of them; ``d`` the move
+distance, ``u_a = move[l, a]``)::
+
+    z_v     = w_p . relu(P [h_l, h_v, g, c(l, v)] + b_p) + c_p                 for every vertex v
+    logit_a = log sum_v w_{l,v,a} exp(z_v),   w_{l,l,Stay} = 1,   w_{l,v,a} = 1 / k_{l,v} if u_a != l and
+              d(u_a, v) = d(l, v) - 1, else 0
+
+so ``softmax(logit)`` is the law of the first step towards a destination drawn from ``softmax(z)``: a far cell's
+own state reaches the choice directly, not only through the rounds of messages. The parameters are the same.
+
 ``A_l`` is the paper's action set at ``l`` (:attr:`robotherd.graph.Graph.valid`: the moves along an edge out of
 ``l`` and Stay) less Stay on an empty cell, the one action that changes nothing. The policy is
 ``pi(a | x) = softmax(logit)_a``; the greedy leader takes the largest logit (the lowest action on a tie), and the
@@ -58,8 +70,8 @@ import numpy as np
 
 from robotherd.chain.graph import Graph
 
-__all__ = ["FEATURES", "FIELDS", "PARAMETERS", "GraphArrays", "NetworkConfig", "apply", "features",
-           "init_params", "observe"]
+__all__ = ["FEATURES", "FIELDS", "PARAMETERS", "GraphArrays", "NetworkConfig", "apply", "destination_logits",
+           "features", "init_params", "observe"]
 
 FEATURES = 12
 """Features per vertex (the module docstring's ``x_v``) without the distance fields."""
@@ -79,11 +91,13 @@ class NetworkConfig:
         rounds: L, the rounds of message passing (one set of weights for all).
         fields: whether the inputs include the distance fields (module docstring); files written before them have
             none.
+        destinations: whether the policy head scores destinations (module docstring) instead of the actions.
     """
 
     hidden: int = 32
     rounds: int = 2
     fields: bool = False
+    destinations: bool = False
 
     @property
     def features(self) -> int:
@@ -91,8 +105,10 @@ class NetworkConfig:
         return FEATURES + FIELDS * self.fields
 
     def to_dict(self) -> dict:
-        """The shape as metadata; ``fields`` only where set, so that the records written before it still match."""
-        return {"hidden": self.hidden, "rounds": self.rounds} | ({"fields": True} if self.fields else {})
+        """The shape as metadata; ``fields`` and ``destinations`` only where set, so that the records written
+        before them still match."""
+        return {"hidden": self.hidden, "rounds": self.rounds} | {name: True for name in ("fields", "destinations")
+                                                                   if getattr(self, name)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,6 +122,8 @@ class GraphArrays:
             ``m_v = sum_u mean_over_neighbours[v, u] h_u``.
         degree: ``(M,)`` float32, ``deg_v``.
         closeness: ``(M, M)`` float32, ``c(v, u) = 1 / (1 + d(v, u))`` (the distance fields').
+        toward: ``(M, M, A)`` float32, ``w_{l,v,a}``: the share of destination ``v`` that action ``a`` takes from
+            ``l`` (the destination head's, module docstring).
     """
 
     move: np.ndarray
@@ -113,6 +131,7 @@ class GraphArrays:
     mean_over_neighbours: np.ndarray
     degree: np.ndarray
     closeness: np.ndarray
+    toward: np.ndarray
 
     @classmethod
     def of(cls, graph: Graph) -> GraphArrays:
@@ -121,8 +140,13 @@ class GraphArrays:
         for v, nbrs in enumerate(graph.neighbours):
             mean[v, list(nbrs)] = 1.0 / len(nbrs)
         degree = np.array([len(n) for n in graph.neighbours], dtype=np.float32)
-        closeness = (1.0 / (1.0 + graph.shortest_paths[0])).astype(np.float32)
-        return cls(graph.move.astype(np.int32), np.array(graph.valid), mean, degree, closeness)
+        dist = graph.shortest_paths[0]
+        closeness = (1.0 / (1.0 + dist)).astype(np.float32)
+        ahead = dist[graph.move] == dist[:, None, :] - 1  # (l, a, v): move a from l starts a shortest walk to v
+        toward = np.where(ahead, 1.0 / np.maximum(ahead.sum(axis=1, keepdims=True), 1), 0.0).transpose(0, 2, 1)
+        toward[np.arange(m), np.arange(m), graph.stay] = 1.0
+        return cls(graph.move.astype(np.int32), np.array(graph.valid), mean, degree, closeness,
+                   toward.astype(np.float32))
 
     @property
     def stay(self) -> int:
@@ -131,7 +155,7 @@ class GraphArrays:
     def to(self, xp) -> GraphArrays:
         """The same arrays in the array module ``xp`` (``jax.numpy`` indexes only with its own arrays)."""
         return GraphArrays(*(xp.asarray(a) for a in (self.move, self.valid, self.mean_over_neighbours,
-                                                      self.degree, self.closeness)))
+                                                      self.degree, self.closeness, self.toward)))
 
 
 def init_params(key, config: NetworkConfig) -> dict:
@@ -209,6 +233,15 @@ def _relu(x, xp):
     return xp.maximum(x, 0.0)
 
 
+def destination_logits(scores, leader, graph: GraphArrays, xp=np):
+    """``(B, A)`` logits of the actions from the leader's vertices ``leader`` ``(B,)`` given the destinations'
+    scores ``z`` ``(B, M)``: ``log sum_v w_{l,v,a} exp(z_v)`` (module docstring; computed from ``exp(z - max z)``,
+    and an action that heads for no vertex, off the graph, gets a finite ``log 1e-30 + max z``)."""
+    top = scores.max(axis=1, keepdims=True)
+    share = xp.einsum("bv,bva->ba", xp.exp(scores - top), graph.toward[leader])
+    return xp.log(xp.maximum(share, 1e-30)) + top
+
+
 def apply(params: dict, x, mask, leader, config: NetworkConfig, graph: GraphArrays, xp=np):
     """``(logits, value)``: ``(B, A)`` masked logits (``-1e9`` outside the mask) and ``(B,)`` values of the
     batch ``x`` ``(B, M, F)``, ``mask`` ``(B, A)``, ``leader`` ``(B,)`` (module docstring)."""
@@ -224,15 +257,20 @@ def apply(params: dict, x, mask, leader, config: NetworkConfig, graph: GraphArra
     # gathers written as products with one-hot rows: their gradients are dense products too (fast on any device)
     at_leader = (leader[:, None] == xp.arange(m)[None, :]).astype(xp.float32)  # (B, M)
     here = xp.einsum("bv,bvh->bh", at_leader, h)
-    reached = (graph.move[leader][:, :, None] == xp.arange(m)[None, None, :]).astype(xp.float32)  # (B, A, M)
-    there = xp.einsum("bav,bvh->bah", reached, h)
-    n_actions = reached.shape[1]
-    stay = xp.broadcast_to((xp.arange(n_actions) == n_actions - 1).astype(xp.float32)[None, :, None],
-                           (h.shape[0], n_actions, 1))
-    expand = (h.shape[0], n_actions, h.shape[2])
+    if config.destinations:  # z_v for every vertex, then each action's share of them
+        there, flag = h, graph.closeness[leader][:, :, None]  # (B, M, H), (B, M, 1)
+    else:
+        reached = (graph.move[leader][:, :, None] == xp.arange(m)[None, None, :]).astype(xp.float32)  # (B, A, M)
+        there = xp.einsum("bav,bvh->bah", reached, h)
+        n_actions = reached.shape[1]
+        flag = xp.broadcast_to((xp.arange(n_actions) == n_actions - 1).astype(xp.float32)[None, :, None],
+                               (h.shape[0], n_actions, 1))
+    expand = there.shape
     inputs = xp.concatenate([xp.broadcast_to(here[:, None, :], expand), there,
-                             xp.broadcast_to(whole[:, None, :], expand), stay], axis=2)
+                             xp.broadcast_to(whole[:, None, :], expand), flag], axis=2)
     logits = _relu(inputs @ p["policy_w"] + p["policy_b"], xp) @ p["policy_out_w"] + p["policy_out_b"]
+    if config.destinations:
+        logits = destination_logits(logits, leader, graph, xp)
     value = _relu(xp.concatenate([here, whole], axis=1) @ p["value_w"] + p["value_b"], xp) @ p["value_out_w"] \
         + p["value_out_b"]
     return xp.where(mask, logits, -1e9), value
