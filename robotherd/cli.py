@@ -24,7 +24,7 @@ been written, so a signal ends the process at once with the one line; inside ``m
 :func:`run` reports it even where a library turned it into another exception (MuJoCo's ``import`` turns it into
 ``ImportError``). Where Python cannot raise (a ``gc`` callback such as Dask's, a ``__del__``: the exception is
 "ignored" and the work goes on), :func:`_redeliver` sends the signal to the main thread again, to raise at the next
-point that can. A second signal while cleaning up ends the process at once, partial files removed.
+point that can; what a finalizer raises after a signal (an object it left half-built) is not printed. A second signal while cleaning up ends the process at once, partial files removed.
 Work that must stop at a clean point (a training episode) takes the signals with :func:`deferred_interrupts`.
 """
 
@@ -109,12 +109,15 @@ def _redeliver(unraisable) -> None:
     """``sys.unraisablehook`` inside :func:`run`: an :class:`Interrupted` that Python had to drop (raised in a
     ``gc`` callback or a ``__del__``) is delivered to the main thread again, silently, by another thread (there
     ``_thread.interrupt_main`` only marks the signal: the main thread handles it at its next point, out of this
-    hook); any other unraisable exception goes to the hook that was there before."""
+    hook). Once a signal has come, any other exception a finalizer raises is the interruption's debris, dropped
+    silently: an object the signal struck in its ``__init__`` is left half-built, and its ``__del__`` fails on
+    what was never set (llvmlite's ``OutputString`` without its ``_ptr``, when the signal lands in a numba
+    compilation). Before a signal, an unraisable exception goes to the hook that was there before."""
     global _redelivered
     if _armed and isinstance(unraisable.exc_value, Interrupted):
         _redelivered = True
         _thread.start_new_thread(_thread.interrupt_main, (unraisable.exc_value.signum,))
-    else:
+    elif _received is None:
         _unraisablehook(unraisable)
 
 

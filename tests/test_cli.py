@@ -185,6 +185,37 @@ cli.finish(cli.run(main, "prog", []))
     assert (done.returncode, done.stderr) == (143, "prog: interrupted by SIGTERM\n")
 
 
+def test_an_object_a_signal_left_half_built_fails_in_its_finalizer_without_a_word():
+    """A signal inside an ``__init__`` (llvmlite's ``OutputString``, in a numba compilation) leaves the object without
+    what its ``__del__`` reads: Python printed that ``AttributeError`` as "Exception ignored ... Traceback" beside
+    the one line (test_a_signal_mid_run_is_one_line_and_128_plus_the_signal, once in a cold-cache run). After the
+    signal such debris is dropped; before it, a finalizer's error is printed as Python prints it."""
+    script = """
+import os, signal, sys, time
+from robotherd import cli
+class Half:
+    def __init__(self, stop):
+        if stop:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)  # the signal's Interrupted is raised here
+        self.pointer = None if stop else "set"
+    def __del__(self):
+        del self.pointer
+def main(argv):
+    half = Half(False)
+    del half.pointer
+    del half  # before any signal: printed
+    print("before", file=sys.stderr, flush=True)
+    Half(True)
+    print("finished")
+cli.finish(cli.run(main, "prog", []))
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    before, after = done.stderr.split("before\n")
+    assert "has no attribute 'pointer'" in before and "Exception ignored" in before
+    assert (done.returncode, done.stdout, after) == (143, "", "prog: interrupted by SIGTERM\n")
+
+
 @pytest.mark.parametrize("where", ["gc.callbacks.append(lambda phase, info: stop())",
                                    "type('Doomed', (), {'__del__': lambda self: stop()})()"])
 def test_a_signal_where_python_cannot_raise_still_stops_the_work(where):
