@@ -24,7 +24,8 @@ been written, so a signal ends the process at once with the one line; inside ``m
 :func:`run` reports it even where a library turned it into another exception (MuJoCo's ``import`` turns it into
 ``ImportError``). Where Python cannot raise (a ``gc`` callback such as Dask's, a ``__del__``: the exception is
 "ignored" and the work goes on), :func:`_redeliver` sends the signal to the main thread again, to raise at the next
-point that can; what a finalizer raises after a signal (an object it left half-built) is not printed. A second signal while cleaning up ends the process at once, partial files removed.
+point that can; what a finalizer raises after a signal (an object it left half-built) is not printed. A second
+signal while cleaning up ends the process at once, partial files removed.
 Work that must stop at a clean point (a training episode) takes the signals with :func:`deferred_interrupts`.
 """
 

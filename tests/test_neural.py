@@ -397,8 +397,8 @@ def test_the_commands_train_evaluate_and_run_a_network(tmp_path):
     python = [sys.executable, "-m"]
     done = subprocess.run(python + ["robotherd.train", "--algo", "ppo", "--agents", "10", "--exact", "--target",
                                     "any", "--envs", "16", "--rollout", "8", "--updates", "2", "--hidden", "8",
-                                    "--fields", "--destinations", "--gae-lambda", "0.9", "--shaping", "0.5", "--potential",
-                                    "transport", "--commit-stays", "--out", str(out), "--curve",
+                                    "--fields", "--destinations", "--gae-lambda", "0.9", "--shaping", "0.5",
+                                    "--potential", "transport", "--commit-stays", "--out", str(out), "--curve",
                                     str(tmp_path / "c.csv"), "--plot", "--quiet"],
                           capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert done.returncode == 0, done.stderr
