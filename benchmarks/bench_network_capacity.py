@@ -31,11 +31,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from bench_optimum_gap import add_setting_arguments, setting_task
 from robotherd import cli
-from robotherd.chain.graph import grid
 from robotherd.chain.task import HerdingTask
 from robotherd.judge.exact import evaluate_starts
-from robotherd.judge.optimum import check_solve_size, solve, stay_transitions
+from robotherd.judge.optimum import solve, stay_transitions
 from robotherd.judge.pairs import pair_task, sample_pairs
 from robotherd.learning.neural.files import Network
 from robotherd.learning.neural.network import GraphArrays, NetworkConfig, apply, init_params, observe
@@ -49,11 +49,7 @@ LEARNING_RATE = 2e-3
 
 def main() -> None:
     parser = cli.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--grid", type=cli.grid_shape, default="4x4", help="the grid, ROWSxCOLS")
-    parser.add_argument("--agents", type=cli.positive_int, default=6, help="the swarm size N (D = N)")
-    parser.add_argument("--tv", type=cli.positive_float, default=0.17,
-                        help="the stop rule: TV = 1/2 sum_v |S_v - T_v| <= TV")
-    parser.add_argument("--beta", type=cli.positive_float, default=0.1, help="repulsion rate per edge")
+    add_setting_arguments(parser, agents=6, tv=0.17)
     parser.add_argument("--targets", type=cli.positive_int, default=3, help="targets drawn with --seed")
     parser.add_argument("--seed", type=cli.non_negative_int, default=0, help="the seed that draws the targets")
     parser.add_argument("--hidden", type=cli.positive_int, default=64, help="the network's width H")
@@ -74,10 +70,8 @@ def main() -> None:
 
 def measure(args, compare: list[NeuralPolicy]) -> None:
     """Solve, fit, judge (module docstring)."""
-    rows, cols = args.grid
-    m, n = rows * cols, args.agents
-    task = HerdingTask(grid(rows, cols), args.beta, n, (1.0,) + (0.0,) * (m - 1), (1 / m,) * m, D=n, tv=args.tv)
-    check_solve_size(task)  # before the compositions are built
+    task = setting_task(args)
+    n = args.agents
     starts, goals = sample_pairs(task, "all", seed=args.seed, targets=args.targets)
     graph = GraphArrays.of(task.graph)
     targets, columns = [], ([], [], [], [])

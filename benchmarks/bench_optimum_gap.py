@@ -31,13 +31,29 @@ from robotherd.judge.pairs import pair_task, sample_pairs
 from robotherd.learning.heuristic import HeuristicLeader
 
 
-def main() -> None:
-    parser = cli.ArgumentParser(description=__doc__.splitlines()[0])
+def add_setting_arguments(parser, agents: int, tv: float) -> None:
+    """The setting's flags, ``--grid``, ``--agents``, ``--tv`` and ``--beta``, with these defaults."""
     parser.add_argument("--grid", type=cli.grid_shape, default="4x4", help="the grid, ROWSxCOLS")
-    parser.add_argument("--agents", type=cli.positive_int, default=8, help="the swarm size N (D = N)")
-    parser.add_argument("--tv", type=cli.positive_float, default=0.125,
+    parser.add_argument("--agents", type=cli.positive_int, default=agents, help="the swarm size N (D = N)")
+    parser.add_argument("--tv", type=cli.positive_float, default=tv,
                         help="the stop rule: TV = 1/2 sum_v |S_v - T_v| <= TV")
     parser.add_argument("--beta", type=cli.positive_float, default=0.1, help="repulsion rate per edge")
+
+
+def setting_task(args) -> HerdingTask:
+    """The flags' setting at D = N, its start every robot at vertex 0 and its target uniform (the pairs replace
+    both); ValueError where the optimum would not fit (:func:`robotherd.judge.optimum.check_solve_size`), before the
+    compositions are built."""
+    rows, cols = args.grid
+    m, n = rows * cols, args.agents
+    task = HerdingTask(grid(rows, cols), args.beta, n, (1.0,) + (0.0,) * (m - 1), (1 / m,) * m, D=n, tv=args.tv)
+    check_solve_size(task)
+    return task
+
+
+def main() -> None:
+    parser = cli.ArgumentParser(description=__doc__.splitlines()[0])
+    add_setting_arguments(parser, agents=8, tv=0.125)
     parser.add_argument("--cap", type=cli.positive_int, default=3000, help="the heuristic's iteration cap c")
     parser.add_argument("--seed", type=cli.non_negative_int, default=0, help="the seed that draws the target")
     args = parser.parse_args()
@@ -49,10 +65,9 @@ def main() -> None:
 
 def measure(args) -> None:
     """Draw the target, then print the heuristic's figures, the optimum's and their ratio (module docstring)."""
+    task = setting_task(args)
     rows, cols = args.grid
-    m, n = rows * cols, args.agents
-    task = HerdingTask(grid(rows, cols), args.beta, n, (1.0,) + (0.0,) * (m - 1), (1 / m,) * m, D=n, tv=args.tv)
-    check_solve_size(task)  # before the compositions are built
+    n = args.agents
     starts, goals = sample_pairs(task, "all", seed=args.seed, targets=1)
     goal_task = pair_task(task, int(goals[0]))
     print(f"{rows}x{cols} N={n} TV<={args.tv:g} beta={args.beta:g}: target "
