@@ -20,8 +20,9 @@ with Adam (gradient norm clipped at 1, the step 2e-3 falling to 0 on a cosine ov
 2048 states). After each epoch it prints L, the greedy action's mean regret and the share of states whose greedy
 action is not optimal. Then the fitted network and each ``--compare`` network (a trained network file or shipped
 name, run in this setting) are evaluated exactly from every start of every target, as ``evaluate --method exact
---pairs all`` does: the mean over the pairs of ``E[min(T, 1000)] / E*[T]`` (the leader uniform) and the mean
-iterations.
+--pairs all`` does: the mean over the pairs of ``E[min(T, 1000)] / E*[T]`` (the leader uniform), the mean
+iterations, the least ``P(T <= 1000)`` over the pairs and the trapped states (count states and leader cells from
+which the greedy leader never ends).
 """
 
 import time
@@ -94,7 +95,7 @@ def measure(args, compare: list[NeuralPolicy]) -> None:
     for name, policy in [("fitted", NeuralPolicy(network))] + [(str(p.path), p) for p in compare]:
         begin = time.perf_counter()
         policy = policy.in_setting(task.graph, n, args.beta, tv=args.tv, D=n)
-        ratios, means, optima = [], [], []
+        ratios, means, optima, success, trapped = [], [], [], [], 0
         for goal_task, at, optimum in targets:
             one = policy.for_target(goal_task.target_fractions)
             figures = evaluate_starts(one, one.task, cap=1000, transitions=transitions)
@@ -102,10 +103,13 @@ def measure(args, compare: list[NeuralPolicy]) -> None:
             ratios.append(mean / optimum)
             means.append(mean)
             optima.append(optimum)
-        ratios, means, optima = (np.concatenate(a) for a in (ratios, means, optima))
+            success.append(figures.success[at].mean(axis=1))
+            trapped += int(figures.trapped.sum())
+        ratios, means, optima, success = (np.concatenate(a) for a in (ratios, means, optima, success))
         print(f"{name}: mean ratio to the optimum {ratios.mean():.4f} (median {np.median(ratios):.4f}, worst "
               f"{ratios.max():.4f}); mean iterations {means.mean():.2f} against the optimum's {optima.mean():.2f} "
-              f"over {ratios.size:,} pairs; {time.perf_counter() - begin:.0f} s", flush=True)
+              f"over {ratios.size:,} pairs; least P(T <= 1000) {success.min():.6f}, {trapped} trapped states; "
+              f"{time.perf_counter() - begin:.0f} s", flush=True)
 
 
 def _regrets(task: HerdingTask, solution, graph: GraphArrays, fields: bool):
