@@ -91,6 +91,7 @@ def measure(args, compare: list[NeuralPolicy]) -> None:
     params = fit(x, mask, leader, regret, config, graph, args.epochs, args.seed)
     # kept in memory: a network file records a model-free training (the fit is none)
     network = Network({k: np.asarray(v) for k, v in params.items()}, config, task, {"algorithm": "fitted"})
+    # evaluate_starts per target, not robotherd.judge.pairs.evaluate_pairs, which would solve every optimum again
     transitions = stay_transitions(solution.space, task.rates)  # every target's count states are the same
     for name, policy in [("fitted", NeuralPolicy(network))] + [(str(p.path), p) for p in compare]:
         begin = time.perf_counter()
@@ -159,11 +160,12 @@ def fit(x, mask, leader, regret, config: NetworkConfig, graph: GraphArrays, epoc
         for first in range(0, len(x), BATCH):
             at = order[first:first + BATCH]
             params, state, value = step(params, state, x[at], mask[at], leader[at], regret[at])
-            losses.append(float(value))
+            losses.append(value)  # read once an epoch: a float() here would wait for every step
         greedy = np.concatenate([np.asarray(greedy_regret(params, *(a[i:i + 8 * BATCH] for a in (x, mask, leader,
                                                                                                  regret))))
                                  for i in range(0, len(x), 8 * BATCH)])
-        print(f"epoch {epoch}/{epochs}: expected regret {np.mean(losses):.4f}, greedy regret {greedy.mean():.4f} "
+        expected = float(jnp.mean(jnp.stack(losses)))
+        print(f"epoch {epoch}/{epochs}: expected regret {expected:.4f}, greedy regret {greedy.mean():.4f} "
               f"iterations a state, greedy not optimal in {np.mean(greedy > 1e-9):.2%} of {len(x):,} states; "
               f"{time.perf_counter() - begin:.0f} s", flush=True)
     return params
