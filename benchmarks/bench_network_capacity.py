@@ -36,7 +36,7 @@ from bench_optimum_gap import add_setting_arguments, setting_task
 from robotherd import cli
 from robotherd.chain.task import HerdingTask
 from robotherd.judge.exact import evaluate_starts
-from robotherd.judge.optimum import solve, stay_transitions
+from robotherd.judge.optimum import CompositionSpace, solve, stay_transitions
 from robotherd.judge.pairs import pair_task, sample_pairs
 from robotherd.learning.neural.files import Network
 from robotherd.learning.neural.network import GraphArrays, NetworkConfig, apply, init_params, observe
@@ -92,7 +92,8 @@ def measure(args, compare: list[NeuralPolicy]) -> None:
     # kept in memory: a network file records a model-free training (the fit is none)
     network = Network({k: np.asarray(v) for k, v in params.items()}, config, task, {"algorithm": "fitted"})
     # evaluate_starts per target, not robotherd.judge.pairs.evaluate_pairs, which would solve every optimum again
-    transitions = stay_transitions(solution.space, task.rates)  # every target's count states are the same
+    # one set of Stay transitions for every target: they share the count states of N robots on the graph
+    transitions = stay_transitions(CompositionSpace.build(n, task.n_vertices), task.rates)
     for name, policy in [("fitted", NeuralPolicy(network))] + [(str(p.path), p) for p in compare]:
         begin = time.perf_counter()
         policy = policy.in_setting(task.graph, n, args.beta, tv=args.tv, D=n)
