@@ -324,6 +324,13 @@ def test_a_scheduler_address_that_is_no_scheduler_is_refused_in_the_timeout(serv
     assert time.monotonic() - start < 10
 
 
+def test_a_port_nobody_listens_on_is_refused_at_once_not_after_the_timeout():
+    """Dask's connect retries a refused connection until its timeout: 10 s of waiting on a mistyped port."""
+    port = _free_port()
+    with pytest.raises(ValueError, match=f"at 'tcp://127.0.0.1:{port}' \\(the connection is refused"):
+        check_scheduler(f"tcp://127.0.0.1:{port}", timeout=60)
+
+
 def test_the_command_runs_on_a_real_scheduler_and_workers(tmp_path):
     """A ``dask scheduler`` and a ``dask worker`` as processes on loopback, as a user starts them: the workers import
     the jobs from robotherd, never from the ``python -m`` program's ``__main__`` (which pickled by reference

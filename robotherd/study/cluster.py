@@ -45,12 +45,17 @@ def scheduler_address(text: str) -> str:
 def check_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT) -> None:
     """Raise ``ValueError`` unless a Dask scheduler answers at ``address`` within ``timeout`` seconds, the connection
     and Dask's handshake included (a server that accepts TCP and never speaks Dask, or speaks HTTP, is refused in
-    ``timeout`` instead of hanging the client)."""
+    ``timeout`` instead of hanging the client; a refused connection, at once)."""
     import asyncio  # with the optional Dask cluster only: the commands that import this module start without it
 
     from distributed.comm import connect  # the optional Dask cluster
 
     async def identity():
+        host, _, port = address.removeprefix("tcp://").rpartition(":")
+        # A port nobody listens on is refused at once; Dask's connect would retry it for the whole timeout.
+        _, writer = await asyncio.open_connection(host.strip("[]"), int(port))
+        writer.close()
+        await writer.wait_closed()
         comm = await connect(address, timeout=timeout)
         try:
             await comm.write({"op": "identity", "reply": True})
@@ -60,6 +65,9 @@ def check_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT) -> None:
 
     try:
         reply = asyncio.run(asyncio.wait_for(identity(), timeout))
+    except ConnectionRefusedError:
+        raise ValueError(f"no Dask scheduler answers at {address!r} (the connection is refused: nothing listens "
+                         f"there)") from None
     except Exception as error:  # noqa: BLE001 - whatever the other end did, the address is not a scheduler
         kind = "no answer" if isinstance(error, TimeoutError) else f"{type(error).__name__}: {error}"
         raise ValueError(f"no Dask scheduler answers at {address!r} within {timeout:g} s ({kind})") from None
