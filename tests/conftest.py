@@ -1,4 +1,5 @@
-"""Test session set-up: MuJoCo renders off-screen through EGL in every test process (as the commands do)."""
+"""Test session set-up: MuJoCo renders off-screen through EGL in every test process (as the commands do), and JAX
+compiles fast and keeps what it compiled (:func:`pytest_configure`)."""
 
 import os
 
@@ -9,6 +10,20 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import subprocess  # noqa: E402
 
 import pytest  # noqa: E402
+
+
+def pytest_configure(config):
+    """JAX's set-up for this process and the commands the tests start (they inherit the environment), unless the
+    environment already says otherwise.
+
+    The tests' networks are tiny, so compiling them costs far more than running them: on a fresh checkout XLA's
+    compilations were some 150 s of the suite (2 cores). XLA's backend optimizations off make them cheaper (the
+    programs compute the same; only the machine code is less tuned), and the persistent cache under
+    ``.pytest_cache`` gives a rerun, or a command that compiles a program a test already compiled, each program
+    from disk."""
+    os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(config.cache.mkdir("jax")))
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 
 def _mount_tmpfs(folder, options):

@@ -32,12 +32,6 @@ SHORT = PPOConfig(envs=64, rollout=16, updates=30, epochs=2, minibatches=2, upda
 """A training of some 30,000 steps: seconds, once compiled (the compilation is cached under .pytest_cache)."""
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _compilation_cache(request):
-    jax.config.update("jax_compilation_cache_dir", str(request.config.cache.mkdir("jax")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-
-
 def _task(rows=2, cols=2, n=10, exact=True, target=(0.0, 0.5, 0.5, 0.0), initial=(1.0, 0.0, 0.0, 0.0)):
     return HerdingTask(grid(rows, cols), 0.1, n, initial, target, 10, 0.0025, exact)
 

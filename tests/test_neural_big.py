@@ -24,12 +24,6 @@ from robotherd.learning.policy import load_policy
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _compilation_cache(request):
-    jax.config.update("jax_compilation_cache_dir", str(request.config.cache.mkdir("jax")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-
-
 def _count_core(counts, n, goal, levels, tv):
     """The count core's terminal test (robotherd.chain.task.counts_terminal) of every row, the target goal/levels."""
     m = counts.shape[1]
