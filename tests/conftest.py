@@ -17,10 +17,11 @@ def pytest_configure(config):
     environment already says otherwise.
 
     The tests' networks are tiny, so compiling them costs far more than running them: on a fresh checkout XLA's
-    compilations were some 150 s of the suite (2 cores). XLA's backend optimizations off make them cheaper (the
-    programs compute the same; only the machine code is less tuned), and the persistent cache under
-    ``.pytest_cache`` gives a rerun, or a command that compiles a program a test already compiled, each program
-    from disk."""
+    compilations were some 150 s of the suite (2 cores; the fresh suite went from 600 s to 428 s). XLA's backend
+    optimizations off make them cheaper: the same programs with less tuned machine code, whose floating-point
+    results may differ from the tuned ones in the last bits, while no test compares a result across the two. The
+    persistent cache under ``.pytest_cache`` gives a rerun, or a command that compiles a program a test already
+    compiled, each program from disk."""
     os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(config.cache.mkdir("jax")))
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
