@@ -94,16 +94,19 @@ def _parser() -> cli.ArgumentParser:
     parser.add_argument("--strict", action="store_true", help=cli.STRICT_HELP)
     parser.add_argument("--method", choices=("montecarlo", "exact"),
                         help="montecarlo: --runs sampled runs (a network whose one-target table does not fit, "
-                             "such as 4x4 N=20, acts itself, its runs batched in JAX); exact: the absorbing chain over (counts, leader) "
-                             "solved for E[min(T, cap)] and P(T <= cap), ties split evenly, no noise "
-                             "(robotherd.judge.exact; count states must fit in memory: the 2x2 grid to N=100 and beyond); "
-                             "default montecarlo, exact with --pairs")
+                             "such as 4x4 N=20, acts itself, its runs batched in JAX); exact: the absorbing chain "
+                             "over (counts, leader) solved for E[min(T, cap)] and P(T <= cap), ties split evenly, no "
+                             "noise (robotherd.judge.exact; count states must fit in memory: the 2x2 grid to N=100 "
+                             "and beyond); default montecarlo, exact with --pairs")
     parser.add_argument("--optimum", action="store_true",
                         help="also solve the optimal leader for the task (robotherd.optimal) and print the ratio")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON object last: {mean, std, median, p90, success_rate, runs, method, "
-                             "stuck_states, mean_ci95 (half the 95%% interval of the mean)} (montecarlo) or {mean, success_rate, method, cap, trapped_states, "
-                             "reachable_states, seconds} (exact), with optimum and ratio under --optimum")
+                             "stuck_states, mean_ci95 (half the 95%% interval of the mean)} (montecarlo) or {mean, "
+                             "success_rate, method, cap, trapped_states, reachable_states, seconds} (exact), with "
+                             "optimum and ratio under --optimum; with "
+                             "--pairs {pairs, targets, mean_ratio, quantiles, worst, min_success, trapped_starts "
+                             "(exact; null by montecarlo), start_states, ...}")
     return parser
 
 

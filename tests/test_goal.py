@@ -10,7 +10,7 @@ from robotherd import cli, evaluate, train
 from robotherd.chain.graph import grid
 from robotherd.chain.task import HerdingTask
 from robotherd.judge.exact import evaluate_exact, evaluate_starts, stuck_states
-from robotherd.judge.pairs import evaluate_pairs, sample_pairs
+from robotherd.judge.pairs import evaluate_pairs, sample_pairs, summary_line
 from robotherd.learning.goal import (
     GOAL_SETTINGS,
     goal_counts,
@@ -59,7 +59,7 @@ def test_every_pair_is_reached_near_the_optimum(policy):
     assert result.goals.size == 35 * 34  # every start that is not the target, for every target
     summary = result.summary(SMALL.D)
     assert summary["mean_ratio"] < 1.02 and summary["quantiles"]["1"] < 1.25, summary
-    assert summary["min_success"] > 1 - 1e-9
+    assert summary["min_success"] > 1 - 1e-9 and summary["trapped_starts"] == 0
 
 
 def test_planned_moves_leave_no_greedy_move_cycle(policy, trained):
@@ -141,6 +141,25 @@ def test_all_starts_at_once_match_the_forward_push(policy):
     assert every.success[start].mean() == pytest.approx(forward.success_rate, abs=1e-12)
 
 
+def test_the_pairs_count_the_start_states_a_target_traps(trained, tmp_path):
+    """One target's Stays made the worst action everywhere: the leader walks among the cells for ever, so each of
+    that target's 34 starts is trapped from all 4 leader cells, and no other target's start is."""
+    trapping = goal_of(np.array([0, 0.5, 0.5, 0]), 4)
+    q = trained.q.copy()
+    q[trapping, ..., SMALL.graph.stay] = -1e9
+    save_policy(tmp_path / "traps.npz", q, SMALL, "qlearning", CONFIG.to_dict() | {"steps": trained.steps},
+                goal_conditioned=True)
+    result = evaluate_pairs(load_policy(tmp_path / "traps.npz"), "all")
+    per_goal = {int(g): int(result.trapped[result.goals == g].sum()) for g in np.unique(result.goals)}
+    assert per_goal.pop(trapping) == 34 * 4 and set(per_goal.values()) == {0}
+    summary = result.summary(SMALL.D)
+    assert (summary["trapped_starts"], summary["start_states"]) == (136, 35 * 34 * 4)
+    assert "trapped from 136 of 4760 start states" in summary_line(summary)
+    assert summary["min_success"] == 0.0
+    sampled = evaluate_pairs(load_policy(tmp_path / "traps.npz"), 40, method="montecarlo", runs=5, cap=50)
+    assert sampled.trapped is None and "trapped" not in summary_line(sampled.summary(SMALL.D))
+
+
 def test_sampled_pairs_are_seeded_distinct_and_not_at_their_target():
     starts, goals = sample_pairs(SMALL, 50, seed=3)
     again = sample_pairs(SMALL, 50, seed=3)
@@ -175,6 +194,7 @@ def test_command_lines(policy, tmp_path, capsys):
     assert status == 0, err
     figures = json.loads(out.strip().splitlines()[-1])
     assert figures["pairs"] == 30 and figures["method"] == "exact" and figures["mean_ratio"] < 1.05
+    assert (figures["trapped_starts"], figures["start_states"]) == (0, 30 * 4)
     status, out, err = _run(capsys, evaluate, "--policy", str(policy.path), "--initial", "1,0,0,0", "--target",
                             "0,0.5,0.5,0", "--method", "exact", "--optimum", "--json")
     assert status == 0, err

@@ -16,7 +16,9 @@ N = 100, where the optimum of one target takes about a minute and its exact eval
 Methods: ``exact`` evaluates the policy for each goal once, from every start at once
 (:func:`robotherd.judge.exact.evaluate_starts`); ``montecarlo`` runs ``runs`` test runs from each pair's start
 (:func:`robotherd.judge.montecarlo.evaluate`, seed ``seed + i`` for the i-th pair). The optimum is exact either way, one
-solve per goal.
+solve per goal. ``exact`` also counts the *trapped* start states ``(n, l)``, a pair's start with the leader at ``l``
+from which no path of the greedy chain reaches the target (:func:`robotherd.judge.exact.evaluate_starts`), of the
+pairs' ``P M``; with ``"all"`` every non-terminal state of every target chosen is a start, so no state is left out.
 """
 
 from __future__ import annotations
@@ -56,6 +58,9 @@ class PairsEvaluation:
         method: ``exact`` or ``montecarlo``.
         cap: iterations per run at most.
         seconds: wall time (s).
+        trapped: ``(P,)`` int64, from how many of the M leader vertices the pair's start is trapped (no path of the
+            greedy chain reaches the target's terminal set, :func:`robotherd.judge.exact.evaluate_starts`); None
+            by Monte Carlo, whose runs cannot tell a trap from a run that is slow.
     """
 
     starts: np.ndarray
@@ -66,6 +71,7 @@ class PairsEvaluation:
     method: str
     cap: int
     seconds: float
+    trapped: np.ndarray | None = None
 
     @property
     def ratios(self) -> np.ndarray:
@@ -73,7 +79,8 @@ class PairsEvaluation:
         return self.means / self.optima
 
     def summary(self, D: int) -> dict:
-        """A JSON-ready summary: pairs, goals, mean and quantiles of the ratio, the worst pair, the least success."""
+        """A JSON-ready summary: pairs, goals, mean and quantiles of the ratio, the worst pair, the least success and
+        (exact) the trapped start states ``(n, l)`` of the ``P M``."""
         ratios = self.ratios
         worst = int(np.argmax(ratios))
         levels = goal_levels(D, self.starts.shape[1])
@@ -86,6 +93,8 @@ class PairsEvaluation:
                       "optimum": float(self.optima[worst])},
             "min_success": float(self.success.min()), "mean_iterations": float(self.means.mean()),
             "mean_optimum": float(self.optima.mean()), "seconds": round(self.seconds, 3),
+            "trapped_starts": None if self.trapped is None else int(self.trapped.sum()),
+            "start_states": int(self.starts.size),
         }
 
 
@@ -161,6 +170,7 @@ def evaluate_pairs(policy: Policy | HeuristicLeader, pairs: int | str = "all", s
     means = np.empty(goals.size)
     success = np.empty(goals.size)
     optima = np.empty(goals.size)
+    trapped = np.zeros(goals.size, dtype=np.int64) if method == "exact" else None
     for goal in np.unique(goals):
         at = np.flatnonzero(goals == goal)
         goal_task = pair_task(task, goal)
@@ -170,6 +180,7 @@ def evaluate_pairs(policy: Policy | HeuristicLeader, pairs: int | str = "all", s
             figures = evaluate_starts(one, one.task, cap=cap, transitions=transitions)  # goal_task, on one's D
             means[at] = figures.means[start_ranks[at]].mean(axis=1)
             success[at] = figures.success[start_ranks[at]].mean(axis=1)
+            trapped[at] = figures.trapped[start_ranks[at]].sum(axis=1)
         else:
             for i in at:
                 start = tuple(space.counts[start_ranks[i]] / task.n_agents)
@@ -179,17 +190,20 @@ def evaluate_pairs(policy: Policy | HeuristicLeader, pairs: int | str = "all", s
         if progress is not None:
             progress(1)
     return PairsEvaluation(space.counts[start_ranks].copy(), goals, means, success, optima, method, int(cap),
-                           time.perf_counter() - start_time)
+                           time.perf_counter() - start_time, trapped)
 
 
 def summary_line(figures: dict) -> str:
     """:meth:`PairsEvaluation.summary` in one line: pairs, the ratio's mean and quantiles, the worst pair, the
-    least success."""
+    least success and (exact) the trapped start states."""
     quantiles = ", ".join(f"{q}: {v:.4f}" for q, v in figures["quantiles"].items())
     worst = figures["worst"]
     least = figures["min_success"]
     success = f"1 - {1 - least:.2g}" if 0.999 < least < 1 else f"{least:.6f}"
+    trapped = "" if figures["trapped_starts"] is None else (
+        f"; trapped from {figures['trapped_starts']} of {figures['start_states']} start states (counts, leader)")
     return (f"{figures['pairs']} pairs over {figures['targets']} targets ({figures['method']}, "
             f"{figures['seconds']:.1f} s): ratio to the optimum mean {figures['mean_ratio']:.4f}, quantiles "
             f"{quantiles}; worst {worst['ratio']:.4f} from {worst['initial']} to {worst['target']} "
-            f"({worst['mean']:.2f} against {worst['optimum']:.2f}); least P(T <= {figures['cap']}) {success}")
+            f"({worst['mean']:.2f} against {worst['optimum']:.2f}); least P(T <= {figures['cap']}) {success}"
+            f"{trapped}")
