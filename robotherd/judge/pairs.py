@@ -71,7 +71,7 @@ class PairsEvaluation:
     method: str
     cap: int
     seconds: float
-    trapped: np.ndarray | None = None
+    trapped: np.ndarray | None
 
     @property
     def ratios(self) -> np.ndarray:
@@ -94,7 +94,7 @@ class PairsEvaluation:
             "min_success": float(self.success.min()), "mean_iterations": float(self.means.mean()),
             "mean_optimum": float(self.optima.mean()), "seconds": round(self.seconds, 3),
             "trapped_starts": None if self.trapped is None else int(self.trapped.sum()),
-            "start_states": int(self.starts.size),
+            "start_states": int(self.starts.size),  # (P, M): a state per pair and leader vertex
         }
 
 
