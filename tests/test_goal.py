@@ -35,12 +35,15 @@ def trained():
     return train_goals(SMALL, CONFIG)
 
 
+def _goal_policy(path, q, steps):
+    """The goal table ``q`` of SMALL, made by CONFIG in ``steps`` steps, written to ``path`` and read back."""
+    save_policy(path, q, SMALL, "qlearning", CONFIG.to_dict() | {"steps": steps}, goal_conditioned=True)
+    return load_policy(path)
+
+
 @pytest.fixture(scope="module")
 def policy(trained, tmp_path_factory):
-    path = tmp_path_factory.mktemp("goal") / "any.npz"
-    save_policy(path, trained.q, SMALL, "qlearning", CONFIG.to_dict() | {"steps": trained.steps},
-                goal_conditioned=True)
-    return load_policy(path)
+    return _goal_policy(tmp_path_factory.mktemp("goal") / "any.npz", trained.q, trained.steps)
 
 
 def test_goals_are_the_compositions_of_D():
@@ -147,16 +150,15 @@ def test_the_pairs_count_the_start_states_a_target_traps(trained, tmp_path):
     trapping = goal_of(np.array([0, 0.5, 0.5, 0]), 4)
     q = trained.q.copy()
     q[trapping, ..., SMALL.graph.stay] = -1e9
-    save_policy(tmp_path / "traps.npz", q, SMALL, "qlearning", CONFIG.to_dict() | {"steps": trained.steps},
-                goal_conditioned=True)
-    result = evaluate_pairs(load_policy(tmp_path / "traps.npz"), "all")
+    trapping_policy = _goal_policy(tmp_path / "traps.npz", q, trained.steps)
+    result = evaluate_pairs(trapping_policy, "all")
     per_goal = {int(g): int(result.trapped[result.goals == g].sum()) for g in np.unique(result.goals)}
     assert per_goal.pop(trapping) == 34 * 4 and set(per_goal.values()) == {0}
     summary = result.summary(SMALL.D)
     assert (summary["trapped_starts"], summary["start_states"]) == (136, 35 * 34 * 4)
     assert "trapped from 136 of 4760 start states" in summary_line(summary)
     assert summary["min_success"] == 0.0
-    sampled = evaluate_pairs(load_policy(tmp_path / "traps.npz"), 40, method="montecarlo", runs=5, cap=50)
+    sampled = evaluate_pairs(trapping_policy, 40, method="montecarlo", runs=5, cap=50)
     assert sampled.trapped is None and "trapped" not in summary_line(sampled.summary(SMALL.D))
 
 
