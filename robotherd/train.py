@@ -25,7 +25,7 @@ N and target, PPO with action masks on the count chain in JAX; the optional extr
 ``--target any``; ``--D`` is then the resolution of the targets drawn (``g / D``), ``--max-iterations`` the
 iterations per episode at most, ``--mix 3x3:10`` adds settings trained on by the same network, and ``--envs``,
 ``--rollout``, ``--updates``, ``--epochs``, ``--minibatches``, ``--hidden``, ``--rounds``, ``--fields``,
-``--destinations``, ``--expected-moves``,
+``--destinations``,
 ``--learning-rate``, ``--gamma``, ``--gae-lambda``, ``--entropy``, ``--value-coef``, ``--shaping``, ``--potential``,
 ``--near-starts`` set the learner
 (:class:`robotherd.learning.neural.config.PPOConfig`; a tabular ``--algo`` refuses them but ``--gamma``), as does
@@ -87,7 +87,7 @@ _TUNABLE = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "episod
 """The settings a recipe gives and an explicit option overrides."""
 _NETWORK_OPTIONS = ("mix", "envs", "rollout", "updates", "epochs", "minibatches", "hidden", "rounds", "fields",
                     "destinations", "learning_rate", "gae_lambda", "entropy", "value_coef", "shaping", "potential",
-                    "near_starts", "expected_moves")
+                    "near_starts")
 """The options of ``--algo ppo`` alone (the parser's group "network leader")."""
 
 
@@ -200,10 +200,6 @@ def _parser() -> cli.ArgumentParser:
     net.add_argument("--destinations", action="store_true",
                      help="score every vertex as the cell to Stay at next, each action taking the destinations it "
                           "heads for (robotherd.learning.neural.network)")
-    net.add_argument("--expected-moves", action="store_true",
-                     help="take the moves' part of the policy gradient in expectation over every move, each "
-                          "move's advantage from the critic at the vertex it leads to (a move changes no count; "
-                          "robotherd.learning.neural.ppo)")
     net.add_argument("--learning-rate", type=cli.positive_float, default=ppo.learning_rate,
                      help="Adam's step size at the start (falls linearly to 0)")
     net.add_argument("--gae-lambda", type=cli.probability, default=ppo.gae_lambda,
@@ -264,7 +260,6 @@ def _main_network(args) -> int:
                        gamma=PPOConfig.gamma if args.gamma is None else args.gamma, gae_lambda=args.gae_lambda,
                        entropy=args.entropy, value_coef=args.value_coef, shaping=args.shaping,
                        potential=args.potential, near_starts=args.near_starts, commit_stays=bool(args.commit_stays),
-                       expected_moves=args.expected_moves,
                        seed=args.seed)
     network_config = NetworkConfig(args.hidden, args.rounds, args.fields, args.destinations)
     files.check_output(args.out, "--out", (".npz",))

@@ -20,8 +20,7 @@ from robotherd.chain.graph import grid
 from robotherd.learning.neural.config import PPOConfig
 from robotherd.learning.neural.env_jax import EnvSpec, EnvState, JaxChain
 from robotherd.learning.neural.files import load_network, save_network
-from robotherd.learning.neural.network import NetworkConfig, apply, init_params, observe
-from robotherd.learning.neural.ppo import expected_moves_surrogate, move_advantages
+from robotherd.learning.neural.network import NetworkConfig
 from robotherd.learning.neural.train import Setting, start_training, train_network
 from robotherd.learning.policy import NeuralPolicy, Policy, load_policy
 from robotherd.chain.swarm import step_batch
@@ -183,69 +182,6 @@ def test_moves_and_the_terminal_test_are_the_count_cores():
     near = np.array([2, 1, 1, 1, 1, 1, 1, 1, 1]) * 2
     chain = JaxChain(EnvSpec(g, 0.1, (20,), True, 0.01, 10, 10_000))
     assert bool(chain.terminal(jnp.asarray(near), jnp.asarray(near // 2), jnp.int32(20)))
-
-
-@pytest.mark.parametrize("potential", ["tv", "transport"])
-def test_a_moves_advantage_is_its_shaped_reward_and_the_critic_where_it_leads(potential):
-    """On 3x3 (2, 3 and 4 moves at a corner, an edge and the centre), a fresh network: each move's advantage is
-    the shaped reward of the chain's own step of that move plus gamma V(s') - V(s), s' the state that step gives;
-    0 for a move off the grid."""
-    g = grid(3, 3)
-    chain = JaxChain(EnvSpec(g, 0.1, (10,), False, 0.0025, 10, 1000, tv=0.1))
-    network = NetworkConfig(8, 2)
-    gamma, k = 0.9, 0.5
-    config = PPOConfig(gamma=gamma, shaping=k, potential=potential, expected_moves=True)
-    params = init_params(jax.random.key(0), network)
-    state = chain.reset_batch(jax.random.key(1), 64)
-    potential_of = chain.transport if potential == "transport" else chain.total_variation
-
-    def value(s):
-        x, mask = observe(s.counts, s.leader, chain.target(s), s.n_agents, False, 0.0025, chain.graph, jnp, 0.1)
-        return np.asarray(apply(params, x, mask, s.leader, network, chain.graph, jnp)[1])
-
-    moves = np.asarray(move_advantages(params, state, jnp.asarray(value(state)), chain, network, config))
-    leader = np.asarray(state.leader)
-    assert set(g.valid[leader, :g.stay].sum(axis=1)) == {2, 3, 4}
-    for a in range(g.stay):
-        after, reward, terminated, _, _ = chain.step_batch(jax.random.key(2), state, jnp.full(64, a))
-        assert not np.asarray(terminated).any()
-        shaped = (1 - gamma) * np.asarray(reward) + k * (np.asarray(potential_of(state))
-                                                          - gamma * np.asarray(potential_of(after)))
-        want = np.where(g.valid[leader, a], shaped + gamma * value(after) - value(state), 0.0)
-        np.testing.assert_allclose(moves[:, a], want, atol=1e-6)
-
-
-def test_the_expected_moves_surrogate_is_the_sampled_one_in_expectation():
-    """Over the rollout's action drawn from pi_old, the surrogate with the moves in expectation has the mean and
-    the gradient of PPO's sampled one, each action with its own advantage, with ratios both inside and outside the
-    clip and moves masked out."""
-    rng = np.random.default_rng(0)
-    b, n_actions, stay, clip = 6, 5, 4, 0.2
-    mask = rng.random((b, n_actions)) < 0.7
-    mask[:, stay] = True
-    mask[0, :stay] = False  # only Stay allowed
-    mask[1, stay] = False  # an empty cell: no Stay
-    old = jax.nn.log_softmax(jnp.where(mask, jnp.asarray(rng.normal(size=(b, n_actions))), -1e9))
-    logits = jnp.asarray(rng.normal(size=(b, n_actions)))
-    advantage = jnp.asarray(rng.normal(size=(b, n_actions)))
-
-    def sampled(logits):  # E over a ~ pi_old of min(rho_a A_a, clip(rho_a) A_a)
-        log_p = jax.nn.log_softmax(jnp.where(mask, logits, -1e9))
-        ratio = jnp.exp(jnp.where(mask, log_p - old, 0.0))
-        clipped = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip, 1 + clip) * advantage)
-        return jnp.where(mask, jnp.exp(old) * clipped, 0.0).sum()
-
-    def expected(logits):
-        log_p = jax.nn.log_softmax(jnp.where(mask, logits, -1e9))
-        return sum((jnp.exp(old[:, a]) * expected_moves_surrogate(
-            log_p, old, mask, jnp.full(b, a), advantage[:, :stay], advantage[:, stay], clip)).sum()
-            for a in range(n_actions))
-
-    ratios = np.exp(np.asarray(jax.nn.log_softmax(jnp.where(mask, logits, -1e9)) - old))[mask]
-    assert (np.abs(ratios - 1) > clip).any() and (np.abs(ratios - 1) < clip).any()
-    np.testing.assert_allclose(expected(logits), sampled(logits), rtol=1e-5)
-    np.testing.assert_allclose(jax.grad(expected)(logits), jax.grad(sampled)(logits), atol=1e-6)
-    assert np.abs(np.asarray(jax.grad(sampled)(logits))).max() > 1e-2
 
 
 def test_resets_draw_uniform_compositions():

@@ -40,8 +40,6 @@ class PPOConfig:
             (:meth:`~robotherd.learning.neural.env_jax.JaxChain.transport`).
         near_starts: the share of episodes started near their goal
             (:attr:`robotherd.learning.neural.env_jax.EnvSpec.near_starts`; 0: all uniform).
-        expected_moves: the moves' part of the policy gradient in expectation over every move, each move's
-            advantage from the critic at the vertex it leads to (:mod:`robotherd.learning.neural.ppo`).
         commit_stays: a Stay that moves no follower is repeated until one leaves, in one semi-Markov step
             (:attr:`robotherd.learning.neural.env_jax.EnvSpec.commit_stays`; the greedy network acts the same).
         updates_per_call: updates compiled into one call (progress is reported between calls).
@@ -64,7 +62,6 @@ class PPOConfig:
     potential: str = "tv"
     near_starts: float = 0.0
     commit_stays: bool = False
-    expected_moves: bool = False
     updates_per_call: int = 5
     seed: int = 0
 

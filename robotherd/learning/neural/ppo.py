@@ -23,27 +23,6 @@ current parameters ``theta``:
 
        L = -mean min(rho A, clip(rho, 1 - eps, 1 + eps) A) + c_v mean (V - G)^2 - c_H mean H(pi_theta)
 
-With expected moves (:attr:`PPOConfig.expected_moves`) the moves' part of the surrogate is taken in expectation
-over every move of ``A_l``, not sampled. A move changes no count and takes the leader to ``u_a`` (the graph's,
-the leader's own motion: nothing of the swarm's repulsion), so its advantage needs no return after it, only the
-critic at the vertex it leads to, with the rollout's parameters::
-
-    A(s, a) = r_move + gamma V(n, u_a) - V(n, l),      r_move = -(1 - gamma) + k (1 - gamma) P(s)
-
-(the move's reward, its shaping with ``P(s') = P(s)``), and with ``pi_old`` the rollout's policy the policy part
-of ``L`` becomes, per sample::
-
-    -sum_{a in moves of A_l} pi_old(a) min(rho_a A(s, a), clip(rho_a, 1 - eps, 1 + eps) A(s, a))
-    - [a_t = Stay] min(rho A_t, clip(rho, 1 - eps, 1 + eps) A_t)
-
-whose expectation over ``a_t ~ pi_old`` is the sampled surrogate's. A critic off by ``b`` everywhere shifts every
-one-step advantage by ``-(1 - gamma) b`` but GAE's ``A_t`` by ``1 / (1 - gamma lambda)`` times that, so the two
-kinds would not compare (with a fresh critic the leader learns never to Stay): the moves' advantages are taken
-less the batch's mean one-step ``delta_t``, the Stay's less the batch's mean ``A_t`` (both means are 0 for an exact
-critic on the policy's own states), and all are divided by the spread of the sampled ``A_t`` in the minibatch. A
-move's worth then carries the critic's error but none of the return's spread, which is tens of iterations while
-moves differ by a few. It costs the critic at the ``deg l`` vertices around every rollout state.
-
 With committed Stays (:attr:`PPOConfig.commit_stays`: a Stay that moves nobody is repeated until one leaves,
 :meth:`robotherd.learning.neural.env_jax.JaxChain.commit`) a step lasts ``K_t >= 1`` iterations and the learner is
 semi-Markov: ``gamma`` above is ``gamma^{K_t}`` in the step's reward (``-(1 - gamma^{K_t})``, the K scaled -1s
@@ -78,7 +57,7 @@ from robotherd.learning.neural.config import PPOConfig, TrainPoint, TrainResult
 from robotherd.learning.neural.env_jax import EnvState, JaxChain
 from robotherd.learning.neural.network import NetworkConfig, apply, init_params, observe
 
-__all__ = ["PPOState", "expected_moves_surrogate", "move_advantages", "new_state", "train_ppo"]
+__all__ = ["PPOState", "new_state", "train_ppo"]
 
 
 @dataclass
@@ -104,52 +83,6 @@ class PPOState:
     seconds: float = 0.0
 
 
-def _clipped(ratio, advantage, clip: float):
-    """PPO's ``min(rho A, clip(rho, 1 - eps, 1 + eps) A)``, elementwise."""
-    return jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip, 1 + clip) * advantage)
-
-
-def _potential(chain: JaxChain, config: PPOConfig):
-    """The shaping potential's ``P`` (:attr:`PPOConfig.potential`) as a function of the episodes."""
-    return chain.transport if config.potential == "transport" else chain.total_variation
-
-
-def move_advantages(params, state: EnvState, value, chain: JaxChain, network: NetworkConfig, config: PPOConfig):
-    """``(E, A - 1)``: the module docstring's ``A(s, a) = r_move + gamma V(n, u_a) - V(n, l)`` of every move from
-    the episodes ``state`` (``value``: ``V(n, l)``, ``(E,)``), 0 where a move would leave the graph."""
-    graph, spec = chain.graph, chain.spec
-    stay = graph.stay
-
-    def value_at(vertex):
-        x, mask = observe(state.counts, vertex, chain.target(state), state.n_agents, spec.exact, float(spec.mu),
-                          graph, jnp, spec.tv, network.fields)
-        return apply(params, x, mask, vertex, network, graph, jnp)[1]
-
-    there = jax.vmap(value_at, in_axes=1, out_axes=1)(graph.move[state.leader][:, :stay])
-    potential = _potential(chain, config)
-    reward = -(1.0 - config.gamma) * (1.0 - config.shaping * potential(state))  # P(s') = P(s): no count moved
-    return jnp.where(graph.valid[state.leader][:, :stay], reward[:, None] + config.gamma * there - value[:, None],
-                     0.0)
-
-
-def expected_moves_surrogate(log_p, old_log_probs, mask, action, moves, advantage, clip: float):
-    """``(B,)``: the module docstring's surrogate with the moves in expectation and the Stay sampled.
-
-    Args:
-        log_p: ``(B, A)`` log-probabilities of the policy being fitted; ``old_log_probs``: the rollout's.
-        mask: ``(B, A)`` the actions allowed; ``action``: ``(B,)`` the actions taken (Stay is the last).
-        moves: ``(B, A - 1)`` every move's advantage (:func:`move_advantages`), ``advantage``: ``(B,)`` the taken
-            action's sampled one (only a Stay's is read), both already centred and divided by the same spread.
-    """
-    stay = log_p.shape[1] - 1
-    allowed = mask[:, :stay]
-    old = jnp.where(allowed, jnp.exp(old_log_probs[:, :stay]), 0.0)
-    ratios = jnp.exp(jnp.where(allowed, log_p[:, :stay] - old_log_probs[:, :stay], 0.0))
-    ratio = jnp.exp(log_p[:, stay] - old_log_probs[:, stay])
-    return (old * _clipped(ratios, moves, clip)).sum(axis=1) \
-        + jnp.where(action == stay, _clipped(ratio, advantage, clip), 0.0)
-
-
 def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfig, optimizer):
     """One update (module docstring) as a function ``(runner, _) -> (runner, metrics)`` for ``lax.scan``."""
     graph = chain.graph
@@ -158,8 +91,7 @@ def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfi
     reward_scale = 1.0 - config.gamma
     batch = config.envs * config.rollout
     minibatch = batch // config.minibatches
-    potential = _potential(chain, config)
-    stay = graph.stay
+    potential = chain.transport if config.potential == "transport" else chain.total_variation
 
     def policy(params, state):
         x, mask = observe(state.counts, state.leader, chain.target(state), state.n_agents, spec.exact, mu, graph,
@@ -172,10 +104,7 @@ def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfi
         k_act, k_env = jax.random.split(key)
         x, mask, logits, value = policy(params, state)
         action = jax.random.categorical(k_act, logits)
-        log_probs = jax.nn.log_softmax(logits)
-        log_prob = jnp.take_along_axis(log_probs, action[:, None], axis=1)[:, 0]
-        moves = move_advantages(params, state, value, chain, network, config) if config.expected_moves \
-            else jnp.zeros((action.size, stay))
+        log_prob = jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], axis=1)[:, 0]
         following, reward, terminated, truncated, stepped = chain.step_batch(k_env, state, action)
         if spec.commit_stays:  # a step of K_t iterations (module docstring)
             discount = config.gamma ** (stepped.t - state.t).astype(jnp.float32)
@@ -187,21 +116,17 @@ def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfi
         if config.shaping > 0:
             after = jnp.where(terminated, 0.0, potential(stepped))
             reward = reward + config.shaping * (potential(state) - discount * after)
-        sample = (x, mask, state.leader, action, log_prob, log_probs, moves, value, reward, discount, trace,
+        sample = (x, mask, state.leader, action, log_prob, value, reward, discount, trace,
                   (terminated | truncated).astype(jnp.float32), terminated, truncated, stepped.t)
         return (params, following), sample
 
-    def loss(params, x, mask, leader, action, old_log_prob, old_log_probs, moves, deltas, advantage, returns):
+    def loss(params, x, mask, leader, action, old_log_prob, advantage, returns):
         logits, value = apply(params, x, mask, leader, network, graph, jnp)
         log_p = jax.nn.log_softmax(logits)
         new_log_prob = jnp.take_along_axis(log_p, action[:, None], axis=1)[:, 0]
         ratio = jnp.exp(new_log_prob - old_log_prob)
-        if config.expected_moves:
-            spread = advantage.std() + 1e-8
-            surrogate = expected_moves_surrogate(log_p, old_log_probs, mask, action, (moves - deltas.mean()) / spread,
-                                                 (advantage - advantage.mean()) / spread, config.clip)
-        else:
-            surrogate = _clipped(ratio, (advantage - advantage.mean()) / (advantage.std() + 1e-8), config.clip)
+        advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
+        surrogate = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - config.clip, 1 + config.clip) * advantage)
         probs = jnp.exp(log_p)
         entropy = -jnp.sum(jnp.where(mask, probs * log_p, 0.0), axis=1)
         return -surrogate.mean() + config.value_coef * ((value - returns) ** 2).mean() \
@@ -213,8 +138,7 @@ def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfi
         params, opt_state, state, key = runner
         key, k_roll, k_shuffle = jax.random.split(key, 3)
         (_, state), samples = jax.lax.scan(env_step, (params, state), jax.random.split(k_roll, config.rollout))
-        (x, mask, leader, action, log_prob, log_probs, moves, value, reward, discount, trace, done, terminated,
-         truncated, length) = samples
+        x, mask, leader, action, log_prob, value, reward, discount, trace, done, terminated, truncated, length = samples
         _, _, _, last_value = policy(params, state)
 
         def gae(carry, t):
@@ -227,10 +151,8 @@ def _rollout_and_learn(chain: JaxChain, network: NetworkConfig, config: PPOConfi
                                      jnp.arange(config.rollout - 1, -1, -1))
         advantages = advantages[::-1]
         returns = advantages + value
-        next_values = jnp.concatenate([value[1:], last_value[None]])
-        deltas = reward + discount * next_values * (1 - done) - value
         flat = jax.tree.map(lambda a: a.reshape((batch,) + a.shape[2:]),
-                            (x, mask, leader, action, log_prob, log_probs, moves, deltas, advantages, returns))
+                            (x, mask, leader, action, log_prob, advantages, returns))
 
         def epoch(carry, key):
             params, opt_state = carry
