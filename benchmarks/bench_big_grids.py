@@ -2,7 +2,7 @@
 
 Usage: .venv/bin/python benchmarks/bench_big_grids.py --networks neural-mixed-tv[,neural-6x6-n100]
        [--settings 4x4:20,6x6:100,8x8:1000] [--targets 3] [--runs 1000] [--tv 0.1] [--beta 0.1]
-       [--max-iterations 20000] [--seed 0] [--temperature 0]
+       [--max-iterations 20000] [--seed 0] [--temperature 0] [--ensemble]
 
 The pairs are bench_heuristic.py's (``pairs``: per setting ``RxC:N``, ``--targets`` seeded start/target pairs, each a
 uniform composition of N, the stop rule ``TV = 1/2 sum_v |S_v - T_v| <= tv``). Every pair is run ``--runs`` times by
@@ -15,6 +15,9 @@ different generators (numpy's PCG64, JAX's threefry), so the runs are independen
 numbers: the ratio's interval is the delta method's on ``log(mean_net / mean_heur)``, ``exp(+-1.96 sqrt(s_n^2 /
 (R m_n^2) + s_h^2 / (R m_h^2)))``. Per setting the figure pools its pairs (equal weights: the mean of the pair
 means, its variance the mean of the pair variances over P R).
+
+With ``--ensemble`` the networks are judged as one leader, the mean of their logits (an ensemble:
+``robotherd.learning.neural.rollouts``), named by their names joined with ``+``.
 
 Prints per pair and per setting: success rates, mean iterations (95% intervals), the ratio with its 95% interval,
 and the wall seconds of each.
@@ -56,6 +59,8 @@ def main() -> None:
     parser.add_argument("--temperature", type=cli.non_negative_float, default=0.0,
                         help="the networks' actions: 0 greedy, its walks planned (the default), tau > 0 sampled "
                              "from softmax(logit / tau)")
+    parser.add_argument("--ensemble", action="store_true",
+                        help="judge the networks as one leader, the mean of their logits, instead of each alone")
     args = parser.parse_args()
     networks = {}
     for name in args.networks.split(","):
@@ -63,6 +68,8 @@ def main() -> None:
         if not isinstance(policy, NeuralPolicy):
             parser.error(f"--networks: {name!r} is a table, not a network file")
         networks[name] = policy.network
+    if args.ensemble:
+        networks = {"+".join(networks): list(networks.values())}
     for (rows, cols), n in args.settings:
         label = f"{rows}x{cols} N={n} TV<={args.tv:g}"
         runs = {"heuristic": []} | {name: [] for name in networks}
@@ -74,7 +81,8 @@ def main() -> None:
             outcomes = {"heuristic": (result.iterations, result.terminated, time.perf_counter() - start)}
             for name, network in networks.items():
                 start = time.perf_counter()
-                iterations, terminated = network_rollouts(network.with_task(task), task, args.runs,
+                members = [n.with_task(task) for n in network] if args.ensemble else network.with_task(task)
+                iterations, terminated = network_rollouts(members, task, args.runs,
                                                           args.max_iterations, args.seed + i,
                                                           args.temperature)
                 outcomes[name] = (iterations, terminated, time.perf_counter() - start)

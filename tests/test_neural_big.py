@@ -19,7 +19,7 @@ from robotherd.learning.neural.files import load_network
 from robotherd.learning.neural.network import (FEATURES, GraphArrays, NetworkConfig, apply, destination_logits,
                                                features, init_params, observe)
 from robotherd.learning.neural.rollouts import network_rollouts
-from robotherd.learning.policy import load_policy
+from robotherd.learning.policy import NeuralPolicy, Policy, load_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -113,6 +113,28 @@ def test_network_rollouts_agree_with_the_tabulated_network():
     assert abs(iterations.mean() - table.mean) < 4 * se, (iterations.mean(), table.mean)
     again, _ = network_rollouts(policy.network.with_task(task), task, 40, 1000, seed=5, chunk=7)
     np.testing.assert_array_equal(again, iterations[:40])
+
+
+def test_an_ensemble_acts_as_the_mean_of_its_networks_logits():
+    """Two shipped networks trained apart (2x2 N=10 and N=100) as one leader, greedy, on an exact 2x2 N=10 pair: the
+    JAX runs and the Monte Carlo of the table of their mean logits have the same mean within 4 standard errors,
+    while the first network alone is apart from it by more; the order of the two does not matter, and a network
+    paired with itself runs as it does alone."""
+    target = (0.0, 0.3, 0.6, 0.1)
+    first, second = (load_policy(name).with_planning(False) for name in ("neural-2x2-n10", "neural-2x2-n100"))
+    task = first.for_target(target).task
+    networks = [p.network.with_task(task) for p in (first, second)]
+    tables = [NeuralPolicy(network).for_target(target) for network in networks]
+    mean = Policy((tables[0].q + tables[1].q) / 2, task, tables[0].metadata, mask_noops=True)
+    iterations, terminated = network_rollouts(networks, task, 1000, 1000, seed=5)
+    assert terminated.all()
+    for table, near in ((mean, True), (tables[0], False)):
+        runs = evaluate(table, runs=1000, seed=5)
+        se = np.hypot(iterations.std(), runs.std) / np.sqrt(1000)
+        assert (abs(iterations.mean() - runs.mean) < 4 * se) == near, (iterations.mean(), runs.mean, se)
+    np.testing.assert_array_equal(network_rollouts(networks[::-1], task, 100, 1000, seed=5)[0], iterations[:100])
+    alone = network_rollouts(networks[0], task, 100, 1000, seed=5)[0]
+    np.testing.assert_array_equal(network_rollouts([networks[0]] * 2, task, 100, 1000, seed=5)[0], alone)
 
 
 def test_a_network_runs_on_a_grid_it_was_not_trained_on():

@@ -13,6 +13,11 @@ or ``MSE < mu``: :meth:`robotherd.learning.neural.env_jax.JaxChain.terminal`, th
 :class:`robotherd.learning.neural.env_jax.JaxChain` (its :meth:`~JaxChain.advance`: the count core's moves and
 repulsion, no reset), the target ``T = g / G`` with ``G`` the smallest of N and D at which it is whole.
 
+Several networks can act as one leader (an ensemble): its logits are the mean of theirs, ``z(s, a) = (1/K) sum_k
+z_k(s, a)``, masked as each is. As ``log pi_k = z_k - log sum_a exp z_k`` differs from ``z_k`` by one constant a
+state, ``softmax(z)`` is the normalized geometric mean of the K policies; the greedy action, the planned walks and
+the sampled actions are those of ``z``, as for one network's logits.
+
 A greedy run of unplanned walks that is trapped is stopped early, exactly (a planned walk ends with a Stay within
 M - 1 moves): the greedy action depends on the counts, the leader's vertex and the
 target only, and a move changes no count, so once the leader has made M moves in a row it has been at some vertex
@@ -29,7 +34,7 @@ runs at a time under one ``jit``, then drops the finished ones (the batch padded
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from fractions import Fraction
 
 import jax
@@ -62,21 +67,24 @@ def target_levels(task: HerdingTask) -> tuple[int, np.ndarray]:
                      f"N={task.n_agents} nor D={task.D}: the JAX chain needs a target g/G")
 
 
-def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: float):
+def _chunk_runner(networks: Sequence[Network], chain: JaxChain, chunk: int, temperature: float):
     """A jitted ``(keys, state, done, ended, idle, iterations) -> (state, done, ended, idle, iterations)`` of
     ``chunk`` greedy iterations (``ended``: terminal; ``idle``: moves since the last Stay; ``done``: either ended
-    or trapped, module docstring)."""
-    params = {name: jnp.asarray(value) for name, value in network.params.items()}
+    or trapped, module docstring) of the leader ``networks`` make (one, or an ensemble)."""
+    params = [{name: jnp.asarray(value) for name, value in network.params.items()} for network in networks]
     spec, graph = chain.spec, chain.graph
     m = chain.n_vertices
 
-    planned = network.planned and temperature == 0
+    planned = networks[0].planned and temperature == 0
     dist = jnp.asarray(spec.graph.shortest_paths[0]) if planned else None
 
     def policy_logits(counts, leader, target, n_agents):
-        x, mask = observe(counts, leader, target, n_agents, spec.exact, spec.mu, graph, jnp, spec.tv,
-                          network.config.fields)
-        return apply(params, x, mask, leader, network.config, graph, jnp)[0]
+        total = 0.0
+        for weights, network in zip(params, networks):
+            x, mask = observe(counts, leader, target, n_agents, spec.exact, spec.mu, graph, jnp, spec.tv,
+                              network.config.fields)
+            total = total + apply(weights, x, mask, leader, network.config, graph, jnp)[0]
+        return total / len(networks)  # one network's logits, or an ensemble's mean (module docstring)
 
     def plan_rows(state, rows):
         """``(K, M)``: the planned actions at every vertex of the counts of runs ``rows`` (``(K,)``, any index
@@ -175,17 +183,24 @@ def _chunk_runner(network: Network, chain: JaxChain, chunk: int, temperature: fl
     return jax.jit(run)
 
 
-def network_rollouts(network: Network, task: HerdingTask, runs: int, max_iterations: int, seed: int,
-                     temperature: float = 0.0, chunk: int = 64, progress: Callable[[int], object] | None = None
-                     ) -> tuple[np.ndarray, np.ndarray]:
+def network_rollouts(network: Network | Sequence[Network], task: HerdingTask, runs: int, max_iterations: int,
+                     seed: int, temperature: float = 0.0, chunk: int = 64,
+                     progress: Callable[[int], object] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(iterations, terminated)``, ``(runs,)`` int64 and bool: the test runs of ``network`` on ``task`` (any graph,
     N, beta, terminal rule; module docstring), each at most ``max_iterations`` iterations (a run that did not end
     counts ``max_iterations``); ``temperature`` 0 is the greedy leader, ``tau > 0`` samples ``softmax(logit / tau)``
-    (1: the policy PPO trained). ``progress(finished)`` is called after every chunk with the runs finished so far.
+    (1: the policy PPO trained). A sequence of networks acts as one leader, the mean of their logits (module
+    docstring). ``progress(finished)`` is called after every chunk with the runs finished so far.
 
     Raises:
-        ValueError: runs or max_iterations below 1, a negative seed, a target that is not ``g / G``.
+        ValueError: runs or max_iterations below 1, a negative seed, a target that is not ``g / G``, no network,
+            or an ensemble whose networks do not all plan their walks alike.
     """
+    networks = [network] if isinstance(network, Network) else list(network)
+    if not networks:
+        raise ValueError("network_rollouts needs at least one network")
+    if len({n.planned for n in networks}) > 1:
+        raise ValueError("the networks of an ensemble must all plan their walks, or none")
     for name, value in (("runs", runs), ("max_iterations", max_iterations), ("chunk", chunk)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} is {value!r}; it must be an integer >= 1")
@@ -206,7 +221,7 @@ def network_rollouts(network: Network, task: HerdingTask, runs: int, max_iterati
     ended = np.array(jax.vmap(chain.terminal)(counts, goals, sizes))
     done, idle = ended.copy(), np.zeros(runs, dtype=np.int32)
     iterations = np.zeros(runs, dtype=np.int32)
-    runner = _chunk_runner(network, chain, chunk, float(temperature))
+    runner = _chunk_runner(networks, chain, chunk, float(temperature))
     active = np.flatnonzero(~done)
     widths = [runs] + [4 ** k for k in range(3, 16) if 4 ** k < runs]  # the batch shapes compiled, a few at most
     while active.size and iterations[active].max() < max_iterations:
