@@ -135,6 +135,10 @@ def test_an_ensemble_acts_as_the_mean_of_its_networks_logits():
     np.testing.assert_array_equal(network_rollouts(networks[::-1], task, 100, 1000, seed=5)[0], iterations[:100])
     alone = network_rollouts(networks[0], task, 100, 1000, seed=5)[0]
     np.testing.assert_array_equal(network_rollouts([networks[0]] * 2, task, 100, 1000, seed=5)[0], alone)
+    with pytest.raises(ValueError, match="needs at least one network"):
+        network_rollouts([], task, 10, 1000, seed=5)
+    with pytest.raises(ValueError, match="must all plan their walks, or none"):
+        network_rollouts([networks[0], networks[1].with_planning(True)], task, 10, 1000, seed=5)
 
 
 def test_a_network_runs_on_a_grid_it_was_not_trained_on():
