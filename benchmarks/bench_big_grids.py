@@ -64,7 +64,10 @@ def main() -> None:
     args = parser.parse_args()
     networks = {}
     for name in args.networks.split(","):
-        policy = load_policy(name)
+        try:
+            policy = load_policy(name)
+        except ValueError as error:  # a missing or unreadable file
+            parser.error(f"--networks: {error}")
         if not isinstance(policy, NeuralPolicy):
             parser.error(f"--networks: {name!r} is a table, not a network file")
         networks[name] = policy.network

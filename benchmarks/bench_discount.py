@@ -22,7 +22,6 @@ with is not what keeps them above the optimum.
 """
 
 import argparse
-import dataclasses
 import time
 
 import numpy as np
@@ -30,10 +29,9 @@ import numpy as np
 from bench_optimum_gap import add_setting_arguments, setting_task
 from robotherd import cli
 from robotherd.judge.exact import evaluate_starts
-from robotherd.judge.optimum import OptimalSolution, solve, stay_transitions
+from robotherd.judge.optimum import OptimalSolution, cost_table, solve, stay_transitions
 from robotherd.judge.pairs import pair_task, sample_pairs
 from robotherd.learning.policy import Policy
-from robotherd.learning.tabular.index import table_shape
 
 SWEEPS = 100_000
 """Value-iteration sweeps at most per gamma."""
@@ -60,13 +58,10 @@ def discounted_leader(optimum: OptimalSolution, gamma: float) -> tuple[Policy, i
             break
     else:
         raise ValueError(f"gamma={gamma}: value iteration still moved by {change:.3g} after {SWEEPS} sweeps")
-    table_task = dataclasses.replace(task, D=task.n_agents)  # rows: the compositions in rank order
     costs = 1.0 + gamma * values[:, graph.move]
     costs[:, :, graph.stay] = stay
     costs[optimum.terminal] = 0.0
-    q = np.zeros(table_shape(table_task))
-    q[:-1] = -costs
-    return Policy(q, table_task), sweep
+    return Policy(*cost_table(task, costs)), sweep
 
 
 def _gammas(text: str) -> list[float]:

@@ -69,7 +69,7 @@ from robotherd.chain.task import HerdingTask
 from robotherd.learning.policy import save_policy
 from robotherd.learning.tabular.index import table_shape
 
-__all__ = ["CompositionSpace", "OptimalSolution", "StayTransitions", "check_solve_size",
+__all__ = ["CompositionSpace", "OptimalSolution", "StayTransitions", "check_solve_size", "cost_table",
            "policy_table", "save_solution", "solve", "solve_bytes", "stay_transitions",
            "sweeps_at_least", "terminal_mask"]
 
@@ -433,11 +433,16 @@ def policy_table(solution: OptimalSolution) -> tuple[np.ndarray, HerdingTask]:
     Raises:
         ValueError: the table, ``(S+1) * M * A`` float64, would exceed :data:`MAX_POLICY_BYTES`.
     """
-    task = solution.task
+    return cost_table(solution.task, solution.costs())
+
+
+def cost_table(task: HerdingTask, costs: np.ndarray) -> tuple[np.ndarray, HerdingTask]:
+    """``(q, table_task)``: ``costs`` ``(S, M, A)``, iterations to go after each action at every count state of
+    ``task`` in rank order, as the Q table ``-costs`` of :func:`policy_table` (its layout and errors)."""
     _check_table_size(task)
     table_task = dataclasses.replace(task, D=task.n_agents)
     q = np.zeros(table_shape(table_task))
-    q[:-1] = -solution.costs()
+    q[:-1] = -costs
     return q, table_task
 
 
