@@ -4,6 +4,9 @@ Why PPO: the leader's actions are few and masked per vertex (``A_l``), episodes 
 step in thousands of copies, which is the setting on-policy PPO with a categorical masked policy handles best:
 no replay buffer, no target network, one pure function per update (purejaxrl's design, Lu et al. 2022), and
 it needs no model of the swarm: it sees only the transitions and the -1 per iteration (model-free).
+Measured against the value-based family on the same network and chain (double DQN, 8-step targets, goal
+relabelling: the probe of commit ``8a558de``, reverted; ``robotherd/policies/README.md``): 1.049x the optimum over
+all 2x2 N=10 pairs after PPO's steps, against PPO's 1.010x, and 1.034x the heuristic on 4x4 N=20, against 0.92x.
 
 One update, with E episodes in parallel (:class:`robotherd.learning.neural.env_jax.JaxChain`, autoreset) and the
 current parameters ``theta``:
