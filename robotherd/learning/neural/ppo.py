@@ -6,7 +6,8 @@ no replay buffer, no target network, one pure function per update (purejaxrl's d
 it needs no model of the swarm: it sees only the transitions and the -1 per iteration (model-free).
 Measured against the value-based family on the same network and chain (double DQN, 8-step targets, goal
 relabelling: the probe of commit ``8a558de``, reverted; ``robotherd/policies/README.md``): 1.049x the optimum over
-all 2x2 N=10 pairs after PPO's steps, against PPO's 1.010x, and 1.034x the heuristic on 4x4 N=20, against 0.92x.
+all 2x2 N=10 pairs after PPO's steps, against PPO's 1.010x, and 1.034x the heuristic on 4x4 N=20, against
+PPO's 0.92-0.96x.
 
 One update, with E episodes in parallel (:class:`robotherd.learning.neural.env_jax.JaxChain`, autoreset) and the
 current parameters ``theta``:
