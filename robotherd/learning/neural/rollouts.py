@@ -79,10 +79,11 @@ def _chunk_runner(networks: Sequence[Network], chain: JaxChain, chunk: int, temp
     dist = jnp.asarray(spec.graph.shortest_paths[0]) if planned else None
 
     def policy_logits(counts, leader, target, n_agents):
+        inputs = {fields: observe(counts, leader, target, n_agents, spec.exact, spec.mu, graph, jnp, spec.tv, fields)
+                  for fields in {network.config.fields for network in networks}}  # once per kind of input
         total = 0.0
         for weights, network in zip(params, networks):
-            x, mask = observe(counts, leader, target, n_agents, spec.exact, spec.mu, graph, jnp, spec.tv,
-                              network.config.fields)
+            x, mask = inputs[network.config.fields]
             total = total + apply(weights, x, mask, leader, network.config, graph, jnp)[0]
         return total / len(networks)  # one network's logits, or an ensemble's mean (module docstring)
 
