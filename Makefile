@@ -13,8 +13,9 @@ $(STAMP): pyproject.toml scripts/setup.sh
 experiment: setup
 	$(PY) -m robotherd.experiment --policy sarsa
 
+# Two worker processes (pytest-xdist), one a core of the 2-core machines the suite is sized for.
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2
 
 bench: setup
 	for b in benchmarks/bench_*.py; do $(PY) $$b || exit 1; done
