@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml scripts/setup.sh
 experiment: setup
 	$(PY) -m robotherd.experiment --policy sarsa
 
-# Two worker processes (pytest-xdist), one a core of the 2-core machines the suite is sized for.
+# Two worker processes (pytest-xdist): one per core of the 2-core machines the suite is sized for.
 test: setup
 	$(PY) -m pytest -q -n 2
 
