@@ -25,8 +25,9 @@ N and target, PPO with action masks on the count chain in JAX; the optional extr
 ``--target any``; ``--D`` is then the resolution of the targets drawn (``g / D``), ``--max-iterations`` the
 iterations per episode at most, ``--mix 3x3:10`` adds settings trained on by the same network, and ``--envs``,
 ``--rollout``, ``--updates``, ``--epochs``, ``--minibatches``, ``--hidden``, ``--rounds``, ``--fields``,
-``--destinations``, ``--critic``, ``--learning-rate``, ``--gamma``, ``--gae-lambda``, ``--entropy``, ``--value-coef``,
-``--shaping``, ``--potential``, ``--near-starts`` set the learner
+``--destinations``,
+``--learning-rate``, ``--gamma``, ``--gae-lambda``, ``--entropy``, ``--value-coef``, ``--shaping``, ``--potential``,
+``--near-starts`` set the learner
 (:class:`robotherd.learning.neural.config.PPOConfig`; a tabular ``--algo`` refuses them but ``--gamma``), as does
 ``--commit-stays``: a Stay that moves no follower is repeated until one leaves, one semi-Markov step of the
 learner (:mod:`robotherd.learning.neural.ppo`; the greedy network acts the same either way).
@@ -85,8 +86,8 @@ _TUNABLE = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "episod
             "commit_stays")
 """The settings a recipe gives and an explicit option overrides."""
 _NETWORK_OPTIONS = ("mix", "envs", "rollout", "updates", "epochs", "minibatches", "hidden", "rounds", "fields",
-                    "destinations", "critic", "learning_rate", "gae_lambda", "entropy", "value_coef", "shaping",
-                    "potential", "near_starts")
+                    "destinations", "learning_rate", "gae_lambda", "entropy", "value_coef", "shaping", "potential",
+                    "near_starts")
 """The options of ``--algo ppo`` alone (the parser's group "network leader")."""
 
 
@@ -199,17 +200,13 @@ def _parser() -> cli.ArgumentParser:
     net.add_argument("--destinations", action="store_true",
                      help="score every vertex as the cell to Stay at next, each action taking the destinations it "
                           "heads for (robotherd.learning.neural.network)")
-    net.add_argument("--critic", action="store_true",
-                     help="give the value head a trunk of its own, so the value loss does not shape the policy's "
-                          "rounds (robotherd.learning.neural.network)")
     net.add_argument("--learning-rate", type=cli.positive_float, default=ppo.learning_rate,
                      help="Adam's step size at the start (falls linearly to 0)")
     net.add_argument("--gae-lambda", type=cli.probability, default=ppo.gae_lambda,
                      help="lambda of the advantage estimate (GAE: 0 one-step TD, 1 the Monte Carlo return)")
     net.add_argument("--entropy", type=cli.probability, default=ppo.entropy, help="entropy bonus")
     net.add_argument("--value-coef", type=cli.positive_float, default=ppo.value_coef,
-                     help="weight of the value loss beside the policy's (the two heads share the network's rounds "
-                          "unless --critic)")
+                     help="weight of the value loss beside the policy's (the two heads share the network's rounds)")
     net.add_argument("--shaping", type=cli.probability, default=ppo.shaping,
                      help="k in [0, 1] of the potential -k P the reward is shaped by (0: none; shaping keeps the "
                           "optimal policies)")
@@ -264,7 +261,7 @@ def _main_network(args) -> int:
                        entropy=args.entropy, value_coef=args.value_coef, shaping=args.shaping,
                        potential=args.potential, near_starts=args.near_starts, commit_stays=bool(args.commit_stays),
                        seed=args.seed)
-    network_config = NetworkConfig(args.hidden, args.rounds, args.fields, args.destinations, args.critic)
+    network_config = NetworkConfig(args.hidden, args.rounds, args.fields, args.destinations)
     files.check_output(args.out, "--out", (".npz",))
     if args.curve is not None:
         files.check_output(args.curve, "--curve", (".csv",))

@@ -15,9 +15,9 @@ from robotherd.chain.task import HerdingTask, terminal_rows
 from robotherd.judge.exact import evaluate_exact
 from robotherd.judge.montecarlo import evaluate
 from robotherd.learning.neural.env_jax import EnvSpec, EnvState, JaxChain
-from robotherd.learning.neural.files import load_network, save_network
-from robotherd.learning.neural.network import (FEATURES, TRUNK, GraphArrays, NetworkConfig, apply,
-                                               destination_logits, features, init_params, observe)
+from robotherd.learning.neural.files import load_network
+from robotherd.learning.neural.network import (FEATURES, GraphArrays, NetworkConfig, apply, destination_logits,
+                                               features, init_params, observe)
 from robotherd.learning.neural.rollouts import network_rollouts
 from robotherd.learning.policy import NeuralPolicy, Policy, load_policy
 
@@ -214,61 +214,6 @@ def test_the_distance_fields_see_the_far_side_of_an_asymmetric_grid():
                           jnp.asarray(leaders), net.config, arrays.to(jnp), jnp)
     numpy_actions = [net.act(c, int(l), target=t)[0] for c, l, t in zip(states, leaders, goals)]
     np.testing.assert_array_equal(np.argmax(np.asarray(jax_logits), axis=1), numpy_actions)
-
-
-def test_the_critics_own_trunk_alone_shapes_the_value(tmp_path):
-    """With ``critic``, on a 3x4 grid: the value loss's gradient is zero on the policy's trunk and head, and the
-    policy's log-likelihood's zero on the critic's trunk; each trunk's weights move only their own output; the
-    file keeps the critic's weights under its checksum, and a file without them loads as before. (The value read
-    from the policy's trunk, or the critic's weights left out of the file, fails.)"""
-    g = grid(3, 4)
-    m = 12
-    graph = GraphArrays.of(g).to(jnp)
-    config = NetworkConfig(hidden=16, rounds=2, fields=True, critic=True)
-    params = init_params(jax.random.key(7), config)
-    assert set(params) == set(config.parameters) and len(config.parameters) == 20
-    rng = np.random.default_rng(5)
-    counts = jnp.asarray(rng.multinomial(20, np.full(m, 1 / m), size=16))
-    leader = jnp.asarray(rng.integers(m, size=16))
-    goal = jnp.asarray(rng.multinomial(10, np.full(m, 1 / m), size=16) / 10.0)
-    x, mask = observe(counts, leader, goal, jnp.full(16, 20), False, 0.0025, graph, jnp, 0.1, fields=True)
-
-    def outputs(p):
-        return apply(p, x, mask, leader, config, graph, jnp)
-
-    value_grad = jax.grad(lambda p: outputs(p)[1].sum())(params)
-    policy_grad = jax.grad(lambda p: jax.nn.log_softmax(outputs(p)[0])[:, -1].sum())(params)
-    for name in config.parameters:
-        critic_side = name.startswith(("critic_", "value_"))
-        assert bool(jnp.any(value_grad[name] != 0)) == critic_side, name
-        assert bool(jnp.any(policy_grad[name] != 0)) == (not critic_side), name
-    logits, value = outputs(params)
-    nudge = jax.random.normal(jax.random.key(8), params["critic_round_w1"].shape)  # not constant: the norms
-    moved = dict(params, critic_round_w1=params["critic_round_w1"] + 0.3 * nudge)  # remove a constant shift
-    assert np.array_equal(outputs(moved)[0], logits) and not np.allclose(outputs(moved)[1], value)
-    shared = NetworkConfig(hidden=16, rounds=2, fields=True)
-    shared_logits, shared_value = apply(params, x, mask, leader, shared, graph, jnp)
-    assert np.array_equal(shared_logits, logits) and not np.allclose(shared_value, value)
-
-    network = load_network(ROOT / "robotherd" / "policies" / "neural-mixed-fields.npz")
-    task = network.task
-    net = type(network)({k: np.asarray(v) for k, v in params.items()}, config, task,
-                        dict(network.metadata, algorithm="ppo"))
-    path = save_network(tmp_path / "critic.npz", net)
-    with np.load(path, allow_pickle=False) as data:
-        assert {f"critic_{name}" for name in TRUNK} <= set(data.files)
-        arrays = {k: data[k] for k in data.files}
-    loaded = load_network(path)
-    assert loaded.config.critic and all(np.array_equal(loaded.params[k], v) for k, v in net.params.items())
-    arrays["critic_encode_w"] = arrays["critic_encode_w"] + np.float32(1e-3)
-    np.savez(tmp_path / "bad.npz", **arrays)
-    with pytest.raises(ValueError, match="fails its checksum"):
-        load_network(tmp_path / "bad.npz")
-    del arrays["critic_encode_w"]
-    np.savez(tmp_path / "lacking.npz", **arrays)
-    with pytest.raises(ValueError, match="lacks the parameter 'critic_encode_w'"):
-        load_network(tmp_path / "lacking.npz")
-    assert not network.config.critic and set(network.params) == set(network.config.parameters)
 
 
 @pytest.mark.parametrize("graph", [grid(3, 5), from_adjacency([[0, 1, 2], [1, 2], [2, 3], [3, 4, 1], [4, 0]])],

@@ -33,8 +33,7 @@ from robotherd._version import __version__
 from robotherd.chain.compositions import LevelIndex
 from robotherd.chain.task import HerdingTask, task_from_dict
 from robotherd.files import NPZ_READ_ERRORS, atomic_savez
-from robotherd.learning.neural.network import (CRITIC_PARAMETERS, PARAMETERS, GraphArrays, NetworkConfig, apply,
-                                               observe)
+from robotherd.learning.neural.network import PARAMETERS, GraphArrays, NetworkConfig, apply, observe
 from robotherd.learning.neural.walks import walk_actions
 
 __all__ = ["NETWORK_ALGORITHMS", "NETWORK_FORMAT", "Network", "load_network", "params_sha256", "save_network"]
@@ -46,21 +45,20 @@ _BATCH = 8192
 """States per numpy forward pass when tabulating (bounds the memory of the hidden states)."""
 
 
-def params_sha256(params: dict, config: NetworkConfig) -> str:
-    """sha256 of the parameters' little-endian float32 bytes, in :attr:`NetworkConfig.parameters` order."""
+def params_sha256(params: dict) -> str:
+    """sha256 of the parameters' little-endian float32 bytes, in :data:`PARAMETERS` order."""
     digest = hashlib.sha256()
-    for name in config.parameters:
+    for name in PARAMETERS:
         digest.update(np.ascontiguousarray(params[name], dtype="<f4").tobytes())
     return digest.hexdigest()
 
 
 def _shapes(config: NetworkConfig) -> dict[str, tuple[int, ...]]:
     h = config.hidden
-    trunk = {"encode_w": (config.features, h), "encode_b": (h,), "round_w1": (3 * h, h), "round_b1": (h,),
-             "round_w2": (h, h), "round_b2": (h,)}
-    heads = {"policy_w": (3 * h + 1, h), "policy_b": (h,), "policy_out_w": (h,), "policy_out_b": (),
-             "value_w": (2 * h, h), "value_b": (h,), "value_out_w": (h,), "value_out_b": ()}
-    return trunk | heads | {f"critic_{name}": shape for name, shape in trunk.items() if config.critic}
+    return {"encode_w": (config.features, h), "encode_b": (h,), "round_w1": (3 * h, h), "round_b1": (h,),
+            "round_w2": (h, h), "round_b2": (h,), "policy_w": (3 * h + 1, h), "policy_b": (h,),
+            "policy_out_w": (h,), "policy_out_b": (), "value_w": (2 * h, h), "value_b": (h,), "value_out_w": (h,),
+            "value_out_b": ()}
 
 
 @dataclass(eq=False)
@@ -189,14 +187,14 @@ def save_network(path: str | Path, network: Network) -> Path:
     algorithm = network.metadata.get("algorithm")
     if algorithm not in NETWORK_ALGORITHMS:
         raise ValueError(f"algorithm is {algorithm!r}; known: {', '.join(NETWORK_ALGORITHMS)}")
-    params = {name: np.asarray(network.params[name], dtype=np.float32) for name in network.config.parameters}
+    params = {name: np.asarray(network.params[name], dtype=np.float32) for name in PARAMETERS}
     _check_params(params, network.config, "the network")
     metadata = dict(network.metadata) | {
         "format": NETWORK_FORMAT,
         "format_version": NETWORK_VERSION,
         "network": network.config.to_dict(),
         "task": network.task.to_dict(),
-        "params_sha256": params_sha256(params, network.config),
+        "params_sha256": params_sha256(params),
         "robotherd_version": __version__,
         "created": datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat(),
         "goal_conditioned": True,
@@ -238,7 +236,7 @@ def load_network(path: str | Path) -> Network:
     try:
         with np.load(path, allow_pickle=False) as data:
             metadata = _metadata(data, where)
-            params = {name: data[name] for name in data.files if name in PARAMETERS + CRITIC_PARAMETERS}
+            params = {name: data[name] for name in data.files if name in PARAMETERS}
     except ValueError as error:
         if str(error).startswith(where):
             raise
@@ -260,7 +258,7 @@ def load_network(path: str | Path) -> Network:
         raise ValueError(f"{where} has a network or task that does not rebuild ({type(error).__name__}: {error})") \
             from None
     _check_params(params, config, where)
-    digest = params_sha256(params, config)
+    digest = params_sha256(params)
     if digest != metadata.get("params_sha256"):
         raise ValueError(f"{where} fails its checksum: the parameters' sha256 is {digest[:12]}..., the metadata "
                          f"says {str(metadata.get('params_sha256'))[:12]}...")

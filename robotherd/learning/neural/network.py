@@ -51,12 +51,6 @@ distance, ``u_a = move[l, a]``)::
 so ``softmax(logit)`` is the law of the first step towards a destination drawn from ``softmax(z)``: a far cell's
 own state reaches the choice directly, not only through the rounds of messages. The parameters are the same.
 
-With :attr:`NetworkConfig.critic` the value head reads its own trunk: ``h'``, ``g'`` from the same inputs by the
-same encoding and rounds with weights of their own (:data:`CRITIC_PARAMETERS`, ``critic_`` before each name), and
-``V = w_v . relu(Q [h'_l, g'] + b_v) + c_v``. Then the policy's gradient alone shapes the policy's rounds and the
-value loss alone the critic's, neither pulling the other's features (Andrychowicz et al. 2021 found separate
-networks better in on-policy learning).
-
 ``A_l`` is the paper's action set at ``l`` (:attr:`robotherd.graph.Graph.valid`: the moves along an edge out of
 ``l`` and Stay) less Stay on an empty cell, the one action that changes nothing. The policy is
 ``pi(a | x) = softmax(logit)_a``; the greedy leader takes the largest logit (the lowest action on a tie), and the
@@ -76,8 +70,8 @@ import numpy as np
 
 from robotherd.chain.graph import Graph
 
-__all__ = ["CRITIC_PARAMETERS", "FEATURES", "FIELDS", "PARAMETERS", "TRUNK", "GraphArrays", "NetworkConfig", "apply",
-           "destination_logits", "features", "init_params", "observe"]
+__all__ = ["FEATURES", "FIELDS", "PARAMETERS", "GraphArrays", "NetworkConfig", "apply", "destination_logits",
+           "features", "init_params", "observe"]
 
 FEATURES = 12
 """Features per vertex (the module docstring's ``x_v``) without the distance fields."""
@@ -86,10 +80,6 @@ FIELDS = 3
 PARAMETERS = ("encode_w", "encode_b", "round_w1", "round_b1", "round_w2", "round_b2", "policy_w", "policy_b",
               "policy_out_w", "policy_out_b", "value_w", "value_b", "value_out_w", "value_out_b")
 """The parameter names, in order."""
-TRUNK = ("encode_w", "encode_b", "round_w1", "round_b1", "round_w2", "round_b2")
-"""The names of the trunk's parameters: the encoding and the rounds."""
-CRITIC_PARAMETERS = tuple(f"critic_{name}" for name in TRUNK)
-"""The names of the critic's own trunk (:attr:`NetworkConfig.critic`), after :data:`PARAMETERS`."""
 
 
 @dataclass(frozen=True)
@@ -102,30 +92,23 @@ class NetworkConfig:
         fields: whether the inputs include the distance fields (module docstring); files written before them have
             none.
         destinations: whether the policy head scores destinations (module docstring) instead of the actions.
-        critic: whether the value head reads a trunk of its own (module docstring).
     """
 
     hidden: int = 32
     rounds: int = 2
     fields: bool = False
     destinations: bool = False
-    critic: bool = False
 
     @property
     def features(self) -> int:
         """F, the features per vertex."""
         return FEATURES + FIELDS * self.fields
 
-    @property
-    def parameters(self) -> tuple[str, ...]:
-        """The parameter names, in order: :data:`PARAMETERS`, then the critic's own (:data:`CRITIC_PARAMETERS`)."""
-        return PARAMETERS + CRITIC_PARAMETERS * self.critic
-
     def to_dict(self) -> dict:
-        """The shape as metadata; ``fields``, ``destinations`` and ``critic`` only where set, so that the records
-        written before them still match."""
-        return {"hidden": self.hidden, "rounds": self.rounds} | {
-            name: True for name in ("fields", "destinations", "critic") if getattr(self, name)}
+        """The shape as metadata; ``fields`` and ``destinations`` only where set, so that the records written
+        before them still match."""
+        return {"hidden": self.hidden, "rounds": self.rounds} | {name: True for name in ("fields", "destinations")
+                                                                   if getattr(self, name)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,12 +166,10 @@ def init_params(key, config: NetworkConfig) -> dict:
     h = config.hidden
     shapes = {"encode_w": (config.features, h), "round_w1": (3 * h, h), "round_w2": (h, h), "policy_w": (3 * h + 1, h),
               "policy_out_w": (h,), "value_w": (2 * h, h), "value_out_w": (h,)}
-    if config.critic:
-        shapes |= {f"critic_{name}": shapes[name] for name in TRUNK if name in shapes}
     scale = {"policy_out_w": 0.01, "value_out_w": 0.1}
     keys = dict(zip(shapes, jax.random.split(key, len(shapes))))
     params = {}
-    for name in config.parameters:
+    for name in PARAMETERS:
         if name in shapes:
             fan_in = shapes[name][0]
             params[name] = jax.random.normal(keys[name], shapes[name]) * (scale.get(name, 1.0) / np.sqrt(fan_in))
@@ -261,25 +242,17 @@ def destination_logits(scores, leader, graph: GraphArrays, xp=np):
     return xp.log(xp.maximum(share, 1e-30)) + top
 
 
-def _trunk(params: dict, prefix: str, x, config: NetworkConfig, graph: GraphArrays, xp):
-    """``h^L`` ``(B, M, H)`` of the batch ``x`` by the trunk whose parameters are named ``prefix`` + :data:`TRUNK`
-    (the module docstring's encoding and rounds)."""
-    p = {name: params[prefix + name] for name in TRUNK}
+def apply(params: dict, x, mask, leader, config: NetworkConfig, graph: GraphArrays, xp=np):
+    """``(logits, value)``: ``(B, A)`` masked logits (``-1e9`` outside the mask) and ``(B,)`` values of the
+    batch ``x`` ``(B, M, F)``, ``mask`` ``(B, A)``, ``leader`` ``(B,)`` (module docstring)."""
+    p = params
+    m = x.shape[1]
     h = _norm(_relu(x @ p["encode_w"] + p["encode_b"], xp), xp)  # (B, M, H)
     for _ in range(config.rounds):
         messages = xp.einsum("vu,buh->bvh", graph.mean_over_neighbours, h)
         whole = xp.broadcast_to(h.mean(axis=1, keepdims=True), h.shape)
         hidden = _relu(xp.concatenate([h, messages, whole], axis=2) @ p["round_w1"] + p["round_b1"], xp)
         h = _norm(h + hidden @ p["round_w2"] + p["round_b2"], xp)
-    return h
-
-
-def apply(params: dict, x, mask, leader, config: NetworkConfig, graph: GraphArrays, xp=np):
-    """``(logits, value)``: ``(B, A)`` masked logits (``-1e9`` outside the mask) and ``(B,)`` values of the
-    batch ``x`` ``(B, M, F)``, ``mask`` ``(B, A)``, ``leader`` ``(B,)`` (module docstring)."""
-    p = params
-    m = x.shape[1]
-    h = _trunk(p, "", x, config, graph, xp)
     whole = h.mean(axis=1)  # (B, H)
     # gathers written as products with one-hot rows: their gradients are dense products too (fast on any device)
     at_leader = (leader[:, None] == xp.arange(m)[None, :]).astype(xp.float32)  # (B, M)
@@ -298,9 +271,6 @@ def apply(params: dict, x, mask, leader, config: NetworkConfig, graph: GraphArra
     logits = _relu(inputs @ p["policy_w"] + p["policy_b"], xp) @ p["policy_out_w"] + p["policy_out_b"]
     if config.destinations:
         logits = destination_logits(logits, leader, graph, xp)
-    if config.critic:
-        h = _trunk(p, "critic_", x, config, graph, xp)
-        here, whole = xp.einsum("bv,bvh->bh", at_leader, h), h.mean(axis=1)
     value = _relu(xp.concatenate([here, whole], axis=1) @ p["value_w"] + p["value_b"], xp) @ p["value_out_w"] \
         + p["value_out_b"]
     return xp.where(mask, logits, -1e9), value
