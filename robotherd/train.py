@@ -26,8 +26,8 @@ N and target, PPO with action masks on the count chain in JAX; the optional extr
 iterations per episode at most, ``--mix 3x3:10`` adds settings trained on by the same network, and ``--envs``,
 ``--rollout``, ``--updates``, ``--epochs``, ``--minibatches``, ``--hidden``, ``--rounds``, ``--fields``,
 ``--destinations``,
-``--learning-rate``, ``--gamma``, ``--gae-lambda``, ``--entropy``, ``--value-coef``, ``--shaping``, ``--potential``,
-``--near-starts`` set the learner
+``--learning-rate``, ``--gamma``, ``--gae-lambda``, ``--clip``, ``--entropy``, ``--value-coef``, ``--max-grad-norm``,
+``--shaping``, ``--potential``, ``--near-starts`` set the learner
 (:class:`robotherd.learning.neural.config.PPOConfig`; a tabular ``--algo`` refuses them but ``--gamma``), as does
 ``--commit-stays``: a Stay that moves no follower is repeated until one leaves, one semi-Markov step of the
 learner (:mod:`robotherd.learning.neural.ppo`; the greedy network acts the same either way).
@@ -86,8 +86,8 @@ _TUNABLE = ("alpha", "gamma", "epsilon", "epsilon_decay", "epsilon_min", "episod
             "commit_stays")
 """The settings a recipe gives and an explicit option overrides."""
 _NETWORK_OPTIONS = ("mix", "envs", "rollout", "updates", "epochs", "minibatches", "hidden", "rounds", "fields",
-                    "destinations", "learning_rate", "gae_lambda", "entropy", "value_coef", "shaping", "potential",
-                    "near_starts")
+                    "destinations", "learning_rate", "gae_lambda", "clip", "entropy", "value_coef", "max_grad_norm",
+                    "shaping", "potential", "near_starts")
 """The options of ``--algo ppo`` alone (the parser's group "network leader")."""
 
 
@@ -204,9 +204,13 @@ def _parser() -> cli.ArgumentParser:
                      help="Adam's step size at the start (falls linearly to 0)")
     net.add_argument("--gae-lambda", type=cli.probability, default=ppo.gae_lambda,
                      help="lambda of the advantage estimate (GAE: 0 one-step TD, 1 the Monte Carlo return)")
+    net.add_argument("--clip", type=cli.positive_float, default=ppo.clip,
+                     help="eps of PPO's clipped surrogate: the probability ratio is clipped to [1 - eps, 1 + eps]")
     net.add_argument("--entropy", type=cli.probability, default=ppo.entropy, help="entropy bonus")
     net.add_argument("--value-coef", type=cli.positive_float, default=ppo.value_coef,
                      help="weight of the value loss beside the policy's (the two heads share the network's rounds)")
+    net.add_argument("--max-grad-norm", type=cli.positive_float, default=ppo.max_grad_norm,
+                     help="the loss's gradient is scaled down to this global norm where it is longer")
     net.add_argument("--shaping", type=cli.probability, default=ppo.shaping,
                      help="k in [0, 1] of the potential -k P the reward is shaped by (0: none; shaping keeps the "
                           "optimal policies)")
@@ -258,7 +262,8 @@ def _main_network(args) -> int:
     config = PPOConfig(envs=args.envs, rollout=args.rollout, updates=args.updates, epochs=args.epochs,
                        minibatches=args.minibatches, learning_rate=args.learning_rate,
                        gamma=PPOConfig.gamma if args.gamma is None else args.gamma, gae_lambda=args.gae_lambda,
-                       entropy=args.entropy, value_coef=args.value_coef, shaping=args.shaping,
+                       clip=args.clip, entropy=args.entropy, value_coef=args.value_coef,
+                       max_grad_norm=args.max_grad_norm, shaping=args.shaping,
                        potential=args.potential, near_starts=args.near_starts, commit_stays=bool(args.commit_stays),
                        seed=args.seed)
     network_config = NetworkConfig(args.hidden, args.rounds, args.fields, args.destinations)

@@ -385,22 +385,25 @@ def test_train_ppo_stopped_by_a_signal_resumes_to_the_network_of_a_run_through(t
 
 
 def test_the_commands_train_evaluate_and_run_a_network(tmp_path):
-    """train --algo ppo (with the distance fields, the destination head, a GAE lambda, a value weight, shaping and
-    committed Stays), evaluate --method exact and --pairs on another grid's setting, experiment on the testbed."""
+    """train --algo ppo (with the distance fields, the destination head, a GAE lambda, a clip range, a value
+    weight, a gradient norm, shaping and committed Stays), evaluate --method exact and --pairs on another grid's
+    setting, experiment on the testbed."""
     out = tmp_path / "net.npz"
     python = [sys.executable, "-m"]
     done = subprocess.run(python + ["robotherd.train", "--algo", "ppo", "--agents", "10", "--exact", "--target",
                                     "any", "--envs", "16", "--rollout", "8", "--updates", "2", "--hidden", "8",
-                                    "--fields", "--destinations", "--gae-lambda", "0.9", "--value-coef", "2",
-                                    "--shaping", "0.5", "--potential", "transport", "--commit-stays", "--out",
-                                    str(out), "--curve", str(tmp_path / "c.csv"), "--plot", "--quiet"],
+                                    "--fields", "--destinations", "--gae-lambda", "0.9", "--clip", "0.1",
+                                    "--value-coef", "2", "--max-grad-norm", "3", "--shaping", "0.5",
+                                    "--potential", "transport", "--commit-stays", "--out", str(out),
+                                    "--curve", str(tmp_path / "c.csv"), "--plot", "--quiet"],
                           capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "c.png").stat().st_size > 1000 and out.is_file()
     assert load_network(out).config == NetworkConfig(8, 2, fields=True, destinations=True)
     training = load_network(out).metadata["training"]
-    assert (training["gae_lambda"], training["value_coef"], training["shaping"], training["potential"],
-            training["commit_stays"]) == (0.9, 2.0, 0.5, "transport", True)
+    assert (training["gae_lambda"], training["clip"], training["value_coef"], training["max_grad_norm"],
+            training["shaping"], training["potential"], training["commit_stays"]) == (0.9, 0.1, 2.0, 3.0, 0.5,
+                                                                                      "transport", True)
     run = subprocess.run(python + ["robotherd.evaluate", "--policy", str(out), "--grid", "2x3", "--agents", "6",
                                    "--initial", "1,0,0,0,0,0", "--target", "0,0,0,0,0,1", "--method", "exact",
                                    "--json"], capture_output=True, text=True, cwd=ROOT, timeout=300)

@@ -153,7 +153,8 @@ def test_recipe_with_overrides_and_a_learning_curve(tmp_path):
 
 
 @pytest.mark.parametrize("option", [["--fields"], ["--rounds", "3"], ["--mix", "3x3:10"], ["--gae-lambda", "0.9"],
-                                    ["--potential", "transport"], ["--destinations"], ["--value-coef", "2"]])
+                                    ["--potential", "transport"], ["--destinations"], ["--value-coef", "2"],
+                                    ["--clip", "0.1"], ["--max-grad-norm", "1"]])
 def test_a_network_option_with_a_tabular_algorithm_is_refused(tmp_path, option):
     """A network option given to --algo sarsa would be ignored: one line naming it, exit 2, nothing written."""
     out = tmp_path / "p.npz"
